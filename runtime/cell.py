@@ -108,8 +108,9 @@ class Robot(Protocol):
     def flange_pose(self) -> F64: ...  # T_world_flange
 
     def execute(self, waypoints: NDArray[np.float64], speed: float = 1.0) -> MotionResult:
-        """Move through (N, 6) joint waypoints (the first may be the current joints), stopping
-        at each, every joint synchronised, at `speed` times the recipe's limits; blocking."""
+        """Move through (N, 6) joint waypoints (the first may be the current joints) without
+        stopping at them (blended, runtime/timing.py), every joint synchronised, at `speed`
+        times the recipe's limits; blocking."""
         ...
 
     def now(self) -> float: ...  # the cell clock (s): simulated in simulation, monotonic on hardware
@@ -122,7 +123,10 @@ class Robot(Protocol):
 
 @runtime_checkable
 class Gripper(Protocol):
-    def open(self, width: float | None = None) -> None: ...  # to `width` (m) between the pads; fully by default
+    def open(self, width: float | None = None, wait: bool = True) -> None:
+        """To `width` (m) between the pads, fully by default; wait=False returns at once and the
+        fingers move while the arm does (a later blocking call waits for the rest)."""
+        ...
 
     def close(self, force: float) -> None: ...  # N, clamped to the gripper's range
 

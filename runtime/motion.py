@@ -1,10 +1,10 @@
 """Collision-free joint motions: OMPL RRTConnect in free space, straight TCP lines by IK.
 
 A motion is what the cell's `Robot.execute` plays: joint waypoints joined by straight
-joint-space segments, stopping at each (runtime/timing.py gives its duration), at a
+joint-space segments, blended at each waypoint (runtime/timing.py gives its timing), at a
 fraction `speed` of the arm's limits. The planner checks its own edges at a coarse
 resolution; every motion handed out has been re-checked densely along exactly the
-segments the robot will follow.
+path the robot will follow, blends included.
 
 A straight TCP line (approach, lift) becomes the fewest waypoints whose joint-space
 segments stay within `cartesian_tolerance` of the line: IK at the ends, then bisection
@@ -13,7 +13,6 @@ where a segment's midpoint strays too far.
 
 from __future__ import annotations
 
-import math
 import time
 import weakref
 from collections.abc import Iterable
@@ -31,7 +30,7 @@ from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64, rotation_angle
 from pickalo.runtime.kinematics import Kinematics
-from pickalo.runtime.timing import durations
+from pickalo.runtime.timing import duration, path_points
 
 ou.setLogLevel(ou.LOG_NONE)
 _SEEDED = False
@@ -112,17 +111,14 @@ class MotionPlanner:
 
     def motion(self, phase: str, waypoints: F64, speed: float = 1.0) -> Motion:
         W = np.asarray(waypoints, dtype=np.float64)
-        return Motion(phase, W, speed, float(durations(W, self.v_max, self.a_max, speed).sum()))
+        return Motion(phase, W, speed, duration(W, self.v_max, self.a_max, speed))
 
-    def path_valid(self, waypoints: F64, check: Iterable[str]) -> bool:
-        """Whether every joint segment is free, checked at most `validate_resolution` apart (max-norm)."""
+    def path_valid(self, waypoints: F64, check: Iterable[str], speed: float = 1.0) -> bool:
+        """Whether the motion the robot plays through the waypoints (its blends included) is free,
+        checked at most `validate_resolution` apart (max-norm)."""
         self.check = frozenset(check)
-        res = self.cfg.validate_resolution
-        for q0, q1 in zip(waypoints[:-1], waypoints[1:]):
-            n = max(1, int(math.ceil(float(np.max(np.abs(q1 - q0))) / res)))
-            if not all(self.valid(q0 + (q1 - q0) * (k / n)) for k in _bisection_order(n + 1)):
-                return False
-        return True
+        P = path_points(waypoints, self.v_max, self.a_max, self.cfg.validate_resolution, speed)
+        return all(self.valid(P[k]) for k in _bisection_order(len(P)))
 
     def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str]) -> Motion | None:
         """A collision-free motion between two configurations (None: none found in time)."""
@@ -178,7 +174,7 @@ class MotionPlanner:
         if knots is None:
             return None
         W = np.stack([q_from, *knots])
-        return self.motion(phase, W, speed) if self.path_valid(W, check) else None
+        return self.motion(phase, W, speed) if self.path_valid(W, check, speed) else None
 
     def _subdivide(self, qa: F64, qb: F64, sa: float, sb: float, p0: F64, p1: F64, T_from: F64, frame: str,
                    tol: float, depth: int) -> list[F64] | None:

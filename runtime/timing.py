@@ -1,12 +1,20 @@
-"""Time a joint path like a UR `movej` sequence: stop at each waypoint, joints synchronised.
+"""Time a joint path like a UR `movej` sequence with blending: one motion, no stop at the waypoints.
 
-Each segment gets a trapezoidal (or, when short, triangular) velocity profile; the joint
-that needs longest sets the segment's duration and the others are slowed to arrive with it,
-so the motion is a straight line in joint space. Simulated cycle times follow from the
-recipe's speed and acceleration limits; the planner uses the same numbers to cost paths.
+The path is the waypoints joined by straight joint-space segments, each crossed at a
+constant velocity; at every waypoint a parabolic blend of constant acceleration turns one
+segment's velocity into the next (linear segments with parabolic blends through via
+points). The robot starts and ends at rest, exactly on the first and last waypoint;
+inside, a blend cuts its waypoint's corner by at most a * b^2 / 8 per joint (b: the
+blend's duration), so straight runs of many waypoints are crossed at full speed. Segment
+durations start at the fastest the speed limits allow and grow until the blends fit
+between them within the acceleration limits; a lone segment gets the rest-to-rest
+trapezoidal (or, when short, triangular) profile. All joints share the segment and blend
+times, so every joint is within its limits. The planner validates these exact samples.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -14,45 +22,42 @@ from numpy.typing import ArrayLike
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.geometry import F64
 
-
-def _profile_time(dist: F64, vmax: F64, amax: F64) -> F64:
-    """Minimum time to travel `dist` from rest to rest under vmax, amax (per joint)."""
-    d_ramp = vmax * vmax / amax  # distance spent accelerating + decelerating at full speed
-    tri = 2.0 * np.sqrt(dist / amax)
-    trap = dist / vmax + vmax / amax
-    return np.where(dist < d_ramp, tri, trap)
+_ITERATIONS = 30  # local refinements of too-short segments, before one global scaling makes all fit
 
 
-class _Segment:
-    """One rest-to-rest segment: the slowest joint's profile shape, scaled to the path."""
+@dataclass(frozen=True)
+class Trajectory:
+    """Linear segments (velocities V, durations T) joined by parabolic blends (durations b, centred at tau)."""
 
-    def __init__(self, q0: F64, q1: F64, vmax: F64, amax: F64) -> None:
-        dist = np.abs(q1 - q0)
-        times = _profile_time(dist, vmax, amax)
-        k = int(np.argmax(times))
-        self.duration = float(times[k])
-        if self.duration <= 0.0:
-            self.ramp, self.peak = 0.0, 0.0
-            return
-        # Path coordinate s in [0, 1]: the slowest joint's profile divided by its distance.
-        D, v, a = dist[k], vmax[k], amax[k]
-        if D < v * v / a:
-            self.ramp = self.duration / 2.0
-            self.peak = a * self.ramp / D
-        else:
-            self.ramp = v / a
-            self.peak = v / D
+    W: F64  # (n + 1, dof) waypoints, repeated ones dropped
+    V: F64  # (n, dof) segment velocities
+    T: F64  # (n,) segment durations (waypoint to waypoint, of the unblended lines)
+    b: F64  # (n + 1,) blend durations, one per waypoint
+    tau: F64  # (n + 1,) times at which the lines pass the waypoints
 
-    def state(self, t: F64) -> tuple[F64, F64]:
-        """Path fraction s(t) in [0, 1] and its rate ds/dt."""
-        T, ta, vp = self.duration, self.ramp, self.peak
-        if T <= 0.0:
-            return np.ones_like(t), np.zeros_like(t)
-        a = vp / ta
-        t = np.clip(t, 0.0, T)
-        s = np.where(t < ta, 0.5 * a * t * t, np.where(t > T - ta, 1.0 - 0.5 * a * (T - t) ** 2, 0.5 * vp * ta + vp * (t - ta)))
-        sd = np.where(t < ta, a * t, np.where(t > T - ta, a * (T - t), vp))
-        return s, sd
+    @property
+    def duration(self) -> float:
+        return float(self.tau[-1] + self.b[-1] / 2) if len(self.T) else 0.0
+
+    def state(self, t: ArrayLike) -> tuple[F64, F64]:
+        """Joint positions and velocities at times t (clipped to the motion)."""
+        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        W, V, tau, b = self.W, self.V, self.tau, self.b
+        if not len(V):
+            return np.repeat(W[:1], len(t), axis=0), np.zeros((len(t), W.shape[1]))
+        seg = np.clip(np.searchsorted(tau, t, side="right") - 1, 0, len(V) - 1)
+        q = W[seg] + V[seg] * (t - tau[seg])[:, None]
+        qd = V[seg].copy()
+        Vp = np.vstack([np.zeros((1, W.shape[1])), V, np.zeros((1, W.shape[1]))])  # rest before and after
+        for i in np.flatnonzero(b > 0):
+            m = np.abs(t - tau[i]) <= b[i] / 2 + 1e-12  # rounding must not drop the end point
+            if not m.any():
+                continue
+            s = np.clip(t[m] - tau[i] + b[i] / 2, 0.0, b[i])[:, None]
+            acc = (Vp[i + 1] - Vp[i]) / b[i]
+            q[m] = W[i] + Vp[i] * (t[m] - tau[i])[:, None] + 0.5 * acc * s * s
+            qd[m] = Vp[i] + acc * s
+        return q, qd
 
 
 def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float) -> tuple[F64, F64, F64]:
@@ -66,24 +71,59 @@ def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float)
     return W, v, a
 
 
-def durations(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float = 1.0) -> F64:
-    """Duration (s) of each segment between consecutive waypoints."""
+def _blends(V: F64, a: F64) -> F64:
+    """Blend durations at the waypoints: the velocity change at full acceleration (rest at both ends)."""
+    Vp = np.vstack([np.zeros((1, V.shape[1])), V, np.zeros((1, V.shape[1]))])
+    return np.max(np.abs(np.diff(Vp, axis=0)) / a, axis=1)
+
+
+def _need(D: F64, T: F64, a: F64) -> F64:
+    """Time each segment must last so that half of each neighbouring blend fits in it."""
+    b = _blends(D / T[:, None], a)
+    return (b[:-1] + b[1:]) / 2
+
+
+def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float = 1.0) -> Trajectory:
+    """The blended, time-parameterised motion through the waypoints at a fraction `speed` of the limits."""
     W, v, a = _check(waypoints, vmax, amax, speed)
-    return np.array([_Segment(W[i], W[i + 1], v, a).duration for i in range(len(W) - 1)])
+    keep = np.concatenate([[True], np.max(np.abs(np.diff(W, axis=0)), axis=1) > 1e-12])
+    W = W[keep]
+    D = np.diff(W, axis=0)
+    dof = W.shape[1]
+    T = np.max(np.abs(D) / v, axis=1)  # cruise at the speed limit
+    for _ in range(_ITERATIONS):
+        need = _need(D, T, a)
+        short = need > T * (1 + 1e-9)
+        if not short.any():
+            break
+        # A lone segment's need falls as 1/T: the geometric mean lands on its fixed point at once.
+        T = np.where(short, np.sqrt(T * need), T)
+    if len(T):  # scaling every T by k scales every need by 1/k: this makes them all fit
+        T = T * max(1.0, float(np.sqrt(np.max(_need(D, T, a) / T))))
+    V = D / T[:, None] if len(T) else np.zeros((0, dof))
+    b = _blends(V, a)
+    tau = b[0] / 2 + np.concatenate([[0.0], np.cumsum(T)])
+    return Trajectory(W, V, T, b, tau)
+
+
+def duration(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float = 1.0) -> float:
+    """Seconds the blended motion takes, from rest to rest."""
+    return trajectory(waypoints, vmax, amax, speed).duration
 
 
 def sample(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, dt: float, speed: float = 1.0) -> tuple[F64, F64, F64]:
-    """(t, q, qd) sampled every `dt` seconds over the whole path, end point included."""
-    W, v, a = _check(waypoints, vmax, amax, speed)
-    ts, qs, qds = [np.zeros(1)], [W[:1]], [np.zeros((1, W.shape[1]))]
-    t0 = 0.0
-    for i in range(len(W) - 1):
-        seg = _Segment(W[i], W[i + 1], v, a)
-        n = max(1, int(np.ceil(seg.duration / dt)))
-        t = np.linspace(0.0, seg.duration, n + 1)[1:]
-        s, sd = seg.state(t)
-        ts.append(t0 + t)
-        qs.append(W[i] + s[:, None] * (W[i + 1] - W[i]))
-        qds.append(sd[:, None] * (W[i + 1] - W[i]))
-        t0 += seg.duration
-    return np.concatenate(ts), np.concatenate(qs), np.concatenate(qds)
+    """(t, q, qd) sampled every `dt` seconds over the whole motion, end point included."""
+    tr = trajectory(waypoints, vmax, amax, speed)
+    t = np.arange(max(1, int(np.ceil(tr.duration / dt))) + 1) * dt
+    q, qd = tr.state(t)  # the last sample, at or just past the end, is the end at rest
+    return t, q, qd
+
+
+def path_points(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, step: float, speed: float = 1.0) -> F64:
+    """Configurations along the motion at most `step` apart (max-norm): what collision checks must see."""
+    tr = trajectory(waypoints, vmax, amax, speed)
+    if tr.duration <= 0.0:
+        return tr.W[:1]
+    v = float(np.max(np.abs(tr.V)))  # no joint moves faster than its fastest segment
+    n = max(1, int(np.ceil(tr.duration * v / step)))
+    return tr.state(np.linspace(0.0, tr.duration, n + 1))[0]

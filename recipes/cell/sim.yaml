@@ -61,8 +61,10 @@ robot:
 gripper:                 # the simulated fingers (geometry, stroke and force: the gripper recipe)
   pad_friction: 1.0      # rubber pads on steel
   speed: 0.15            # m/s opening / closing speed (Robotiq 2F-85: 0.02-0.15)
-  stall_speed: 0.002     # m/s: fingers slower than this have stopped (on a part or closed)
-  settle_time: 0.1       # s the fingers must stay stalled before close() returns
+  stall_speed: 0.005     # m/s: fingers slower than this have stopped (on a part or closed); the pads
+                         #   creep at 2-5 mm/s for a while on a part that settles between them
+  settle_time: 0.05      # s the fingers must stay stalled before close() / open() returns
+  at_target: 0.0005      # m: an open() to a width the fingers already hold (and rest at) returns at once
 
 place:                   # a tray beside the bin: a part released over it leaves the bin
   center: [-0.05, -0.50] # m, xy on the table

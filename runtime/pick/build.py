@@ -33,6 +33,7 @@ from pickalo.runtime.pick.worker import Worker
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.scene import SceneBuilder
 from pickalo.runtime.segmenter import WEIGHTS, MaskRCNNSegmenter
+from pickalo.runtime.symmetric import centre, pose_error
 from pickalo.runtime.viewpoints import Viewpoints
 
 SEGMENTERS = ("maskrcnn", "oracle")
@@ -50,6 +51,21 @@ class Run:
     bundle: Bundle
     sim: Any | None  # the SimCell (ground truth for the summary's cross-check; never for the loop)
     timer: Callable[[], float]  # what a job's compute is measured with
+    model: PartModel
+
+    def truth(self, T_world_obj: F64) -> dict[str, float] | None:
+        """Simulation only, for the reader of the log: how far the pose a pick used lay from the part
+        nearest to it when the pick started (symmetry-aware), telling perception misses from grasp physics."""
+        if self.sim is None:
+            return None
+        poses = self.sim.world.part_poses()
+        if not poses:
+            return None
+        ids = list(poses)
+        c = centre(np.stack([poses[i] for i in ids]), self.model.centroid)
+        k = int(np.argmin(np.linalg.norm(c - centre(T_world_obj, self.model.centroid), axis=1)))
+        re, te = pose_error(T_world_obj, poses[ids[k]], self.model.symmetry, self.model.centroid)
+        return {"part": int(ids[k]), "te_mm": te * 1e3, "re_deg": float(np.degrees(re))}
 
     def worker(self) -> Worker:
         return Worker(self.pipeline, self.timer)
@@ -141,4 +157,4 @@ def build(cfg: Any) -> Run:
     except BaseException:
         sim.close()
         raise
-    return Run(camera, robot, gripper, views, PickPipeline(perception, planner), bundle, sim, timer)
+    return Run(camera, robot, gripper, views, PickPipeline(perception, planner), bundle, sim, timer, model)

@@ -5,7 +5,7 @@ One iteration, the robot at rest at a viewpoint with an empty gripper:
 1. acquire: the wrist camera takes a frame where the robot stands (an eye-in-hand camera
    must be still and its pose known: the flange pose times the hand-eye transform);
 2. the worker perceives it and plans the next pick from where the robot will then stand;
-3. execute open-loop: to the pre-grasp, straight approach, close; position check (empty
+3. execute open-loop: to the pre-grasp (the fingers opening on the way), straight approach, close; position check (empty
    grasp); lift and carry with the velocity check (slip); release over the tray; move to
    the next viewpoint, where the next iteration acquires;
 4. on a failed check: retract (the lift), open, go to the next viewpoint, tell the pose
@@ -122,11 +122,13 @@ def retrace(m: Motion, q: F64) -> F64:
 class PickLoop:
     def __init__(self, camera: Camera, robot: Robot, gripper: Gripper, views: Viewpoints, worker: Worker, log: RunLog,
                  cfg: LoopConfig, status: Callable[[dict[str, Any]], None] | None = None,
-                 wall: Callable[[], float] = time.monotonic, info: dict[str, Any] | None = None) -> None:
+                 wall: Callable[[], float] = time.monotonic, info: dict[str, Any] | None = None,
+                 truth: Callable[[F64], dict[str, Any] | None] | None = None) -> None:
         self.camera, self.robot, self.gripper, self.views = camera, robot, gripper, views
         self.worker, self.log, self.cfg, self.wall = worker, log, cfg, wall
         self.status = status or (lambda s: None)
         self.info = info or {}  # the run's settings, for the start record
+        self.truth = truth  # simulation: the pick pose's error against the simulator, logged, never used
         self.pending: tuple[Pick, Job, JobResult, float] | None = None  # a planned pick, its job, result and wait
         self.here: Viewpoint | None = None  # the viewpoint the robot stands at (None: elsewhere)
         self.outcomes: list[tuple[int, str]] = []  # for the pose buffer, sent with the next job
@@ -313,6 +315,8 @@ class PickLoop:
             "wait_s": wait, "collisions": [],
             **{k: info[k] for k in ("planning_ms", "tried", "targets", "voxels", "instances", "poses", "rejected") if k in info},
         }
+        if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
+            rec["truth"] = gt
         self.iteration += 1
         off = float(np.max(np.abs(self.robot.joints() - pick.start)))
         if off > self.cfg.start_tolerance:
@@ -344,11 +348,12 @@ class PickLoop:
     def play(self, pick: Pick, rec: dict[str, Any]) -> tuple[str, str | None]:
         """Approach, close, check, lift and carry with checks, release; (outcome, failure reason)."""
         plan, verify = pick.plan, self.cfg.verify
+        self.gripper.open(plan.opening, wait=False)  # the opening the plan was checked with, while the arm moves
+        self.move(plan.phase("to_pregrasp"), rec)
         self.phase = "open"
         t = self.clock()
-        self.gripper.open(plan.opening)  # the opening the plan was checked with
-        rec.setdefault("phases", {})["open"] = [t, self.clock()]
-        self.move(plan.phase("to_pregrasp"), rec)
+        self.gripper.open(plan.opening)  # whatever of the opening the move did not cover
+        rec["phases"]["open"] = [t, self.clock()]
         self.move(plan.phase("approach"), rec)
         self.phase = "close"
         t = self.clock()

@@ -6,7 +6,9 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 
 - `start`: the run's recipe and the cell;
 - `attempt`: one executed grasp: its phase times, viewpoint, pose confidence, grasp id and
-  score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason;
+  score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason; in simulation also
+  `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg),
+  for the reader (the loop never sees it);
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used;
 - `fault`: a camera fault, a collision, a planning timeout, a worker failure, an
@@ -163,4 +165,16 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "stopped": end[-1].get("reason") if end else "no end record (the run was killed)",
         "window_minutes": window_s / 60,
         "windows": windows(records, duration, window_s),
+        "truth": truth_by_outcome(attempts),
     }
+
+
+def truth_by_outcome(attempts: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Simulated runs: median pose error (mm, deg) of the picks' targets against the simulator, per outcome."""
+    out = {}
+    for outcome in sorted({r["outcome"] for r in attempts if "truth" in r}):
+        rs = [r["truth"] for r in attempts if r["outcome"] == outcome and "truth" in r]
+        out[outcome] = {"n": len(rs), "te_mm_p50": percentile([g["te_mm"] for g in rs], 50),
+                        "re_deg_p50": percentile([g["re_deg"] for g in rs], 50),
+                        "te_mm_p90": percentile([g["te_mm"] for g in rs], 90)}
+    return out

@@ -77,17 +77,23 @@ class SimGripper:
                 since = None
 
     # -- the Gripper protocol -----------------------------------------------------------
-    def open(self, width: float | None = None) -> None:
+    def open(self, width: float | None = None, wait: bool = True) -> None:
         """Open fully, or move the fingers to `width` between the pads at the recipe's speed."""
+        full = width is None or width >= self.model.stroke_max
+        target = self.model.stroke_max if full else float(np.clip(width, self.model.stroke_min, self.model.stroke_max))
+        w, v = self._state()
+        if not self.closed and abs(w - target) < float(self.cfg.at_target) and abs(v) < float(self.cfg.stall_speed):
+            return  # already there (opened while the arm moved)
         self.closed = False
-        if width is None or width >= self.model.stroke_max:
+        if full:
             self._drive(+1.0, self.model.force_max)
         else:
-            half = float(np.clip(width, self.model.stroke_min, self.model.stroke_max)) / 2
             for j in self.joints:
-                pb.setJointMotorControl2(self.world.robot, j, pb.POSITION_CONTROL, targetPosition=half, force=self.model.force_max,
-                                         maxVelocity=float(self.cfg.speed) / 2, physicsClientId=self.world.client)
-        self._run_until_stalled()
+                pb.setJointMotorControl2(self.world.robot, j, pb.POSITION_CONTROL, targetPosition=target / 2,
+                                         force=self.model.force_max, maxVelocity=float(self.cfg.speed) / 2,
+                                         physicsClientId=self.world.client)
+        if wait:
+            self._run_until_stalled()
 
     def close(self, force: float) -> None:
         f = float(np.clip(force, self.model.force_min, self.model.force_max))

@@ -30,7 +30,8 @@ from pickalo.runtime.viewpoints import Viewpoint
 ROBOT = OmegaConf.load(RECIPES / "robot" / "ur5e.yaml")
 VMAX, AMAX = np.array(ROBOT.speed, dtype=float), np.array(ROBOT.acceleration, dtype=float)
 HOME = np.array(ROBOT.home, dtype=float)
-CLOSE_S, OPEN_S = 0.4, 0.3  # s the scripted gripper takes (it opens twice a pick: to the plan's opening, to release)
+CLOSE_S, OPEN_S = 0.4, 0.3  # s the scripted gripper takes (it opens twice a pick: to the plan's opening while the
+# arm moves to the pre-grasp, and to release)
 WIDTH = 0.024  # m, the scripted part
 PRE, GRASP, PLACE = HOME + [0.3, 0.2, 0.1, 0, 0, 0.5], HOME + [0.3, 0.35, 0.05, 0, 0, 0.5], HOME + [-1.2, 0, 0, 0, 0, 0]
 VIEWS = [Viewpoint(i, np.eye(4), HOME + [0.15 * (i - 2), 0.0, 0.0, 0.0, 0.0, 0.0]) for i in range(5)]
@@ -38,7 +39,7 @@ VIEWS = [Viewpoint(i, np.eye(4), HOME + [0.15 * (i - 2), 0.0, 0.0, 0.0, 0.0, 0.0
 
 def motion(phase: str, *qs, speed: float = 1.0) -> Motion:
     W = np.stack([np.asarray(q, dtype=float) for q in qs])
-    return Motion(phase, W, speed, float(timing.durations(W, VMAX, AMAX, speed).sum()))
+    return Motion(phase, W, speed, timing.duration(W, VMAX, AMAX, speed))
 
 
 def config(masked: bool, minutes: float = 1.0, **over) -> LoopConfig:
@@ -96,7 +97,7 @@ class Robot:
         if self.interrupt_on == n:
             raise KeyboardInterrupt  # what Ctrl-C does to the main thread mid-motion
         W = np.vstack([self.q[None], np.asarray(waypoints, dtype=float)])
-        d = float(timing.durations(W, VMAX, AMAX, speed).sum())
+        d = timing.duration(W, VMAX, AMAX, speed)
         self.executed.append((self.clock.t, d, ""))
         self.clock.t += d
         self.q = W[-1].copy()
@@ -110,10 +111,16 @@ class Gripper:
     def __init__(self, clock: Clock, script: list[str]) -> None:
         self.clock, self.script, self.closes = clock, list(script), 0
         self.w, self.v = 0.085, 0.0
+        self.ready = 0.0  # clock time the fingers reach their last commanded width
 
-    def open(self, width: float | None = None) -> None:
-        self.clock.t += OPEN_S
-        self.w, self.v = 0.085 if width is None else width, 0.0
+    def open(self, width: float | None = None, wait: bool = True) -> None:
+        """Takes OPEN_S; without waiting the fingers move while the clock runs on (the arm moves)."""
+        target = 0.085 if width is None else width
+        if target != self.w or self.v:
+            self.ready = self.clock.t + OPEN_S
+        self.w, self.v = target, 0.0
+        if wait:
+            self.clock.t = max(self.clock.t, self.ready)
 
     def close(self, force: float) -> None:
         what = self.script[self.closes] if self.closes < len(self.script) else "held"

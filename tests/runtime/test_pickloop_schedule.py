@@ -52,7 +52,10 @@ def test_masked_time_takes_compute_off_the_critical_path(tmp_path):
             gap = r["t_start"] - prev["t"]  # between two picks: acquisition (0 s here) and any wait
             assert gap == pytest.approx(0.0 if masked else cost, abs=1e-9)
             assert r["wait_s"] == pytest.approx(0.0 if masked else cost, abs=1e-9)
-            assert r["t"] - r["t_start"] == pytest.approx(r["motion_s"] + sc.CLOSE_S + 2 * sc.OPEN_S, abs=1e-9)
+            # The fingers open to the plan's width during the (longer) move to the pre-grasp.
+            to_pre = r["phases"]["to_pregrasp"]
+            assert to_pre[1] - to_pre[0] > sc.OPEN_S and r["phases"]["open"][1] == r["phases"]["open"][0]
+            assert r["t"] - r["t_start"] == pytest.approx(r["motion_s"] + sc.CLOSE_S + sc.OPEN_S, abs=1e-9)
     # Same motions, less waiting: more picks in the same simulated minute.
     assert s_on["picks"] > s_off["picks"]
     assert s_on["robot_wait_s"] == pytest.approx(cost)

@@ -8,7 +8,7 @@ import pytest
 from pickalo.runtime.collision import ALL, octree
 from pickalo.runtime.geometry import transform
 from pickalo.runtime.symmetry import SymmetryGroup
-from pickalo.runtime.timing import durations
+from pickalo.runtime.timing import duration
 
 from planning_cell import LENGTH, RADIUS, make_cell, pile, surface_points
 from planning_cell import scene as make_scene
@@ -176,4 +176,4 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     w.set_opening(plan.opening)
     assert not w.robot_collides(plan.phase("approach").end, ALL)
     for m in plan.motions:
-        assert m.duration == pytest.approx(durations(m.waypoints, P.motion.v_max, P.motion.a_max, m.speed).sum())
+        assert m.duration == pytest.approx(duration(m.waypoints, P.motion.v_max, P.motion.a_max, m.speed))
