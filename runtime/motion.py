@@ -30,7 +30,7 @@ from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64, rotation_angle
 from pickalo.runtime.kinematics import Kinematics
-from pickalo.runtime.timing import duration, path_points
+from pickalo.runtime.timing import path_points, trajectory
 
 ou.setLogLevel(ou.LOG_NONE)
 _SEEDED = False
@@ -109,16 +109,16 @@ class MotionPlanner:
         self.checks += 1
         return not self.world.robot_collides(q, self.check)
 
-    def motion(self, phase: str, waypoints: F64, speed: float = 1.0) -> Motion:
+    def checked(self, phase: str, waypoints: F64, check: Iterable[str], speed: float = 1.0) -> Motion | None:
+        """The motion through the waypoints if what the robot plays (its blends included) is free,
+        checked at most `validate_resolution` apart (max-norm); None if not."""
         W = np.asarray(waypoints, dtype=np.float64)
-        return Motion(phase, W, speed, duration(W, self.v_max, self.a_max, speed))
-
-    def path_valid(self, waypoints: F64, check: Iterable[str], speed: float = 1.0) -> bool:
-        """Whether the motion the robot plays through the waypoints (its blends included) is free,
-        checked at most `validate_resolution` apart (max-norm)."""
+        tr = trajectory(W, self.v_max, self.a_max, speed)
         self.check = frozenset(check)
-        P = path_points(waypoints, self.v_max, self.a_max, self.cfg.validate_resolution, speed)
-        return all(self.valid(P[k]) for k in _bisection_order(len(P)))
+        P = path_points(tr, self.cfg.validate_resolution)
+        if not all(self.valid(P[k]) for k in _bisection_order(len(P))):
+            return None
+        return Motion(phase, W, speed, tr.duration)
 
     def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str]) -> Motion | None:
         """A collision-free motion between two configurations (None: none found in time)."""
@@ -127,13 +127,11 @@ class MotionPlanner:
         self.check = check
         if not (self.valid(q_from) and self.valid(q_to)):
             return None
-        direct = np.stack([q_from, q_to])
-        if self.path_valid(direct, check):
-            return self.motion(phase, direct)
+        direct = self.checked(phase, np.stack([q_from, q_to]), check)
+        if direct is not None:
+            return direct
         path = self._rrt(q_from, q_to, check)
-        if path is None or not self.path_valid(path, check):
-            return None
-        return self.motion(phase, path)
+        return None if path is None else self.checked(phase, path, check)
 
     def _rrt(self, q_from: F64, q_to: F64, check: frozenset) -> F64 | None:
         self.check = check
@@ -174,7 +172,7 @@ class MotionPlanner:
         if knots is None:
             return None
         W = np.stack([q_from, *knots])
-        return self.motion(phase, W, speed) if self.path_valid(W, check, speed) else None
+        return self.checked(phase, W, check, speed)
 
     def _subdivide(self, qa: F64, qb: F64, sa: float, sb: float, p0: F64, p1: F64, T_from: F64, frame: str,
                    tol: float, depth: int) -> list[F64] | None:

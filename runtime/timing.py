@@ -73,8 +73,10 @@ def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float)
 
 def _blends(V: F64, a: F64) -> F64:
     """Blend durations at the waypoints: the velocity change at full acceleration (rest at both ends)."""
-    Vp = np.vstack([np.zeros((1, V.shape[1])), V, np.zeros((1, V.shape[1]))])
-    return np.max(np.abs(np.diff(Vp, axis=0)) / a, axis=1)
+    dV = np.empty((len(V) + 1, V.shape[1]))
+    dV[0], dV[-1] = V[0], V[-1]
+    np.subtract(V[1:], V[:-1], out=dV[1:-1])
+    return np.max(np.abs(dV) / a, axis=1)
 
 
 def _need(D: F64, T: F64, a: F64) -> F64:
@@ -89,7 +91,8 @@ def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: fl
     keep = np.concatenate([[True], np.max(np.abs(np.diff(W, axis=0)), axis=1) > 1e-12])
     W = W[keep]
     D = np.diff(W, axis=0)
-    dof = W.shape[1]
+    if not len(D):  # standing still
+        return Trajectory(W, np.zeros((0, W.shape[1])), np.zeros(0), np.zeros(1), np.zeros(1))
     T = np.max(np.abs(D) / v, axis=1)  # cruise at the speed limit
     for _ in range(_ITERATIONS):
         need = _need(D, T, a)
@@ -98,9 +101,8 @@ def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: fl
             break
         # A lone segment's need falls as 1/T: the geometric mean lands on its fixed point at once.
         T = np.where(short, np.sqrt(T * need), T)
-    if len(T):  # scaling every T by k scales every need by 1/k: this makes them all fit
-        T = T * max(1.0, float(np.sqrt(np.max(_need(D, T, a) / T))))
-    V = D / T[:, None] if len(T) else np.zeros((0, dof))
+    T = T * max(1.0, float(np.sqrt(np.max(_need(D, T, a) / T))))  # every T times k: every need over k; all fit
+    V = D / T[:, None]
     b = _blends(V, a)
     tau = b[0] / 2 + np.concatenate([[0.0], np.cumsum(T)])
     return Trajectory(W, V, T, b, tau)
@@ -119,9 +121,8 @@ def sample(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, dt: float, sp
     return t, q, qd
 
 
-def path_points(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, step: float, speed: float = 1.0) -> F64:
-    """Configurations along the motion at most `step` apart (max-norm): what collision checks must see."""
-    tr = trajectory(waypoints, vmax, amax, speed)
+def path_points(tr: Trajectory, step: float) -> F64:
+    """Configurations along a motion at most `step` apart (max-norm): what collision checks must see."""
     if tr.duration <= 0.0:
         return tr.W[:1]
     v = float(np.max(np.abs(tr.V)))  # no joint moves faster than its fastest segment

@@ -120,7 +120,7 @@ def test_stage2_passes_through_voxels_but_not_through_the_bin_wall(cell):
     assert mp.straight("test", q0, inside, ALL, 1.0) is None  # the same line, voxels strict
     assert mp.straight("test", q0, outside, strict, 1.0) is None
     wall = np.stack([q0, cell.kin.ik(outside, q0)])
-    assert not mp.path_valid(wall, strict)
+    assert mp.checked("test", wall, strict) is None
 
 
 def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_free(cell):

@@ -54,6 +54,6 @@ def test_a_bent_line_is_crossed_without_stopping_and_its_corners_cut_by_at_most_
 
 def test_path_points_are_no_further_apart_than_the_step():
     W = np.array([[0.0] * 6, [1.0, 0.5, 0, 0, 0, 0], [1.0, -0.5, 0.3, 0, 0, 0]])
-    P = timing.path_points(W, V, A, 0.01)
+    P = timing.path_points(timing.trajectory(W, V, A), 0.01)
     assert np.abs(np.diff(P, axis=0)).max() <= 0.01 + 1e-12
     np.testing.assert_allclose(P[[0, -1]], W[[0, -1]], atol=1e-9)
