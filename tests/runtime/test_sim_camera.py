@@ -17,20 +17,10 @@ from pickalo.runtime.sim.camera import SimCamera
 from pickalo.runtime.sim.cell import SimCell
 from pickalo.runtime.sim.depth import raw_depth, specular_angle
 from pickalo.runtime.sim.world import pose_of
-from sim_helpers import kinematics, sim_recipe
+from sim_helpers import kinematics
 
 H, W = 240, 320
 K = np.array([[300.0, 0, (W - 1) / 2], [0, 300.0, (H - 1) / 2], [0, 0, 1]])
-
-
-@pytest.fixture(scope="module")
-def part_a(bundle_factory, sample_parts):
-    return bundle_factory(sample_parts["part_a"], ["stages=[ingest]"])
-
-
-@pytest.fixture(scope="module")
-def recipe(tmp_path_factory):
-    return sim_recipe(tmp_path_factory.mktemp("simcache"))
 
 
 @pytest.fixture(scope="module")

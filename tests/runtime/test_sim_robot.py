@@ -10,19 +10,9 @@ from pickalo.runtime.cell import Gripper, Robot
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.geometry import axis_angle, transform
 from pickalo.runtime.sim.cell import SimCell
-from sim_helpers import joints_for, kinematics, lifted, sim_recipe, top_down
+from sim_helpers import joints_for, kinematics, lifted, top_down
 
 THICK = 0.015  # part A: a 50 x 30 x 15 mm plate, lying flat it is grasped across its 30 mm
-
-
-@pytest.fixture(scope="module")
-def part_a(bundle_factory, sample_parts):
-    return bundle_factory(sample_parts["part_a"], ["stages=[ingest]"])
-
-
-@pytest.fixture(scope="module")
-def recipe(tmp_path_factory):
-    return sim_recipe(tmp_path_factory.mktemp("simcache"))
 
 
 def flat_part_cell(recipe, part_a, yaw: float = 0.4, at=(0.05, 0.02)):

@@ -9,17 +9,6 @@ import pytest
 from pickalo.runtime.geometry import apply, transform
 from pickalo.runtime.sim.cell import SimCell
 from pickalo.runtime.sim.hulls import decompose
-from sim_helpers import sim_recipe
-
-
-@pytest.fixture(scope="module")
-def part_a(bundle_factory, sample_parts):
-    return bundle_factory(sample_parts["part_a"], ["stages=[ingest]"])
-
-
-@pytest.fixture(scope="module")
-def recipe(tmp_path_factory):
-    return sim_recipe(tmp_path_factory.mktemp("simcache"))
 
 
 @pytest.fixture(scope="module")
