@@ -21,7 +21,7 @@ from pathlib import Path  # noqa: E402
 
 import trimesh  # noqa: E402
 
-from pickalo.cli.dataset import SAMPLE_SYMMETRIES  # noqa: E402
+from pickalo.tooling.parts import SAMPLE_SYMMETRIES  # noqa: E402
 from pickalo.datasets.evaluate import evaluate  # noqa: E402
 from pickalo.datasets.generate import Part, generate_from_config  # noqa: E402
 from pickalo.runtime.config import compose  # noqa: E402

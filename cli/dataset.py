@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import trimesh
 from rich.console import Console
 from rich.progress import track
@@ -20,21 +19,10 @@ from pickalo.datasets.generate import Part, generate_from_config
 from pickalo.runtime.bundle import MANIFEST, load_bundle
 from pickalo.runtime.config import compose
 from pickalo.runtime.errors import InputError
-from pickalo.runtime.geometry import rotation_about
-from pickalo.runtime.symmetry import ContinuousAxis, SymmetryGroup
-from pickalo.tooling.parts import write_sample_parts
+from pickalo.runtime.symmetry import SymmetryGroup
+from pickalo.tooling.parts import SAMPLE_SYMMETRIES, write_sample_parts
 
 USAGE = "usage: pickalo dataset generate out=DIR [MESH|BUNDLE ...] [scenes=N] [views=V] [key=value ...]"
-
-# The sample parts' proper symmetry groups, known by construction (tooling/parts.py):
-# A is a centred plate with holes at (+-16, +-8): the three 180-degree turns; B is a bushing
-# turned about z through the origin, flange at one end: the continuous z axis; C has none.
-SAMPLE_SYMMETRIES = {
-    "part_a": SymmetryGroup(tuple(rotation_about(a, np.pi) for a in ((1, 0, 0), (0, 1, 0), (0, 0, 1)))),
-    "part_b": SymmetryGroup((), (ContinuousAxis((0.0, 0.0, 1.0), (0.0, 0.0, 0.0)),)),
-    "part_c": SymmetryGroup(),
-}
-
 
 def _load(path: Path, units: str) -> tuple[trimesh.Trimesh, SymmetryGroup]:
     if (path / MANIFEST).is_file():

@@ -13,6 +13,9 @@ import manifold3d as mf
 import numpy as np
 import trimesh
 
+from pickalo.runtime.geometry import rotation_about
+from pickalo.runtime.symmetry import ContinuousAxis, SymmetryGroup
+
 SEGMENTS = 64
 
 
@@ -47,6 +50,15 @@ def part_c() -> mf.Manifold:
 
 
 SAMPLES = {"part_a": part_a, "part_b": part_b, "part_c": part_c}
+
+# The sample parts' proper symmetry groups, known by construction (tooling/parts.py):
+# A is a centred plate with holes at (+-16, +-8): the three 180-degree turns; B is a bushing
+# turned about z through the origin, flange at one end: the continuous z axis; C has none.
+SAMPLE_SYMMETRIES = {
+    "part_a": SymmetryGroup(tuple(rotation_about(a, np.pi) for a in ((1, 0, 0), (0, 1, 0), (0, 0, 1)))),
+    "part_b": SymmetryGroup((), (ContinuousAxis((0.0, 0.0, 1.0), (0.0, 0.0, 0.0)),)),
+    "part_c": SymmetryGroup(),
+}
 
 
 def to_trimesh(solid: mf.Manifold) -> trimesh.Trimesh:

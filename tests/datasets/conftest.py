@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import trimesh
 
-from pickalo.cli.dataset import SAMPLE_SYMMETRIES
+from pickalo.tooling.parts import SAMPLE_SYMMETRIES
 from pickalo.datasets.bop import BopDataset
 from pickalo.datasets.generate import Part, generate_from_config
 from pickalo.datasets.metrics import Params
