@@ -1,7 +1,8 @@
 """`pickalo report RUNDIR... [out=report.png] [window=5]`: compare pick runs.
 
 Draws the paper's per-window violin plots (MPPH, SR, EER) across the runs into one PNG and
-prints each run's summary side by side (e.g. the ablations: buffer off, raw depth, masked off).
+prints each run's summary side by side (e.g. the ablations: buffer off, raw depth, masked off),
+with, for simulated runs, how many parts really left the bin.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from rich.table import Table
 
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.pick.report import violin_figure
-from pickalo.runtime.pick.runlog import read_runlog, summary
+from pickalo.runtime.files import read_json
+from pickalo.runtime.pick.runlog import SUMMARY, read_runlog, summary
 
 
 def main(args: list[str]) -> int:
@@ -33,8 +35,8 @@ def main(args: list[str]) -> int:
     out = Path(opts.get("out", "report.png"))
     console = Console(highlight=False, width=max(Console().width, 170))
     t = Table(title=f"{len(runs)} run(s)")
-    for col in ("run", "depth", "buffer", "masked", "MPPH", "SR", "EER", "picks", "attempts", "collisions", "sim min",
-                "wall min", "plan p50 ms", "plan p95 ms", "stopped"):
+    for col in ("run", "segmenter", "depth", "buffer", "masked", "MPPH", "SR", "EER", "picks", "attempts", "delivered",
+                "collisions", "sim min", "wall min", "plan p50 ms", "plan p95 ms", "stopped"):
         t.add_column(col, justify="left" if col in ("run", "stopped") else "right")
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"  # noqa: E731
     num = lambda v, f=".1f": "-" if v is None else format(v, f)  # noqa: E731
@@ -43,9 +45,12 @@ def main(args: list[str]) -> int:
         start = next((x for x in records if x["kind"] == "start"), {})
         s = summary(records, 0.0, window * 60.0)
         onoff = lambda v: "-" if v is None else ("on" if v else "off")  # noqa: E731
-        t.add_row(r.name, str(start.get("depth", "-")), onoff(start.get("buffer")), onoff(start.get("masked")),
-                  num(s["mpph"], ".0f"), pct(s["sr"]), pct(s["eer"]), str(s["picks"]), str(s["attempts"]),
-                  str(s["collisions"]), num(s["sim_minutes"]), num(_wall(r)), num(s["planning_ms_p50"]),
+        saved = _saved(r)
+        delivered = (saved.get("sim_truth") or {}).get("left_the_bin")
+        t.add_row(r.name, str(start.get("segmenter", "-")), str(start.get("depth", "-")), onoff(start.get("buffer")),
+                  onoff(start.get("masked")), num(s["mpph"], ".0f"), pct(s["sr"]), pct(s["eer"]), str(s["picks"]),
+                  str(s["attempts"]), "-" if delivered is None else str(delivered), str(s["collisions"]),
+                  num(s["sim_minutes"]), num(saved.get("wall_minutes")), num(s["planning_ms_p50"]),
                   num(s["planning_ms_p95"]), s["stopped"])
     console.print(t)
     violin_figure(runs, out, window)
@@ -53,9 +58,8 @@ def main(args: list[str]) -> int:
     return 0
 
 
-def _wall(run: Path) -> float | None:
-    """The wall minutes a run's summary.json recorded (the log itself has only the cell clock)."""
-    import json
-
-    p = (run if run.is_dir() else run.parent) / "summary.json"
-    return json.loads(p.read_text())["wall_minutes"] if p.is_file() else None
+def _saved(run: Path) -> dict:
+    """What only the run's summary.json has (wall minutes; in simulation, the parts that really left
+    the bin, which a part dropped on the way to the tray does not); {} without one (a killed run)."""
+    p = (run if run.is_dir() else run.parent) / SUMMARY
+    return read_json(p) if p.is_file() else {}

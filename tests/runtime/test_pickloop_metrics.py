@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
 
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.pick.report import run_windows, violin_figure
-from pickalo.runtime.pick.runlog import RunLog, summary
+from pickalo.runtime.files import write_json
+from pickalo.runtime.pick.runlog import SUMMARY, RunLog, summary
 from pickalo.runtime.pick.verify import Verification
 
 
@@ -42,6 +45,19 @@ def test_summary_and_windows_by_hand():
     assert w[0]["sr"] == pytest.approx(2 / 3) and w[1]["eer"] == pytest.approx(2 / 3) and w[2]["eer"] == 0.0
     assert [x["mpph"] for x in w] == pytest.approx([120.0, 60.0, 120.0])
     assert w[2]["minutes"] == pytest.approx(0.5)
+
+
+def test_simulated_attempts_summarise_their_pose_error_per_outcome():
+    rs = records()
+    errors = iter([(0.5, 1.0), (6.0, 9.0), (1.5, 2.0), (0.7, 0.5), (1.0, 3.0)])
+    for r in rs:
+        if r["kind"] == "attempt":
+            te, re = next(errors)
+            r["truth"] = {"part": 1, "te_mm": te, "re_deg": re}
+    t = summary(rs, 1.0, 60.0)["truth"]
+    assert t["empty"] == {"n": 1, "te_mm_p50": 6.0, "re_deg_p50": 9.0, "te_mm_p90": 6.0}
+    assert t["picked"]["n"] == 4 and t["picked"]["te_mm_p50"] == pytest.approx(np.median([0.5, 1.5, 0.7, 1.0]))
+    assert summary(records(), 1.0, 60.0)["truth"] == {}  # a real cell's log has none
 
 
 def test_report_draws_the_windows_of_several_runs(tmp_path):
@@ -88,12 +104,14 @@ def test_report_cli_tables_runs_and_draws(tmp_path, capsys):
     for k in range(2):
         log = RunLog(tmp_path / f"run{k}")
         for r in records(shift=k):
-            log.write(r)
+            log.write({**r, "segmenter": "oracle"} if r["kind"] == "start" else r)
         log.close()
         dirs.append(str(tmp_path / f"run{k}"))
+    write_json(tmp_path / "run1" / SUMMARY, {"wall_minutes": 12.5, "sim_truth": {"left_the_bin": 37}})
     assert main(["report", *dirs, f"out={tmp_path / 'cmp.png'}", "window=1"]) == 0
     out = capsys.readouterr().out
     assert "run0" in out and "run1" in out and "80.0%" in out  # SR 4/5 of each run
+    assert "oracle" in out and re.search(r"│\s+37\s+│", out) and "12.5" in out  # from run1's summary.json
     assert cv2.imread(str(tmp_path / "cmp.png")) is not None
 
 
