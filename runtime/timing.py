@@ -5,10 +5,11 @@ constant velocity; at every waypoint a parabolic blend of constant acceleration 
 segment's velocity into the next (linear segments with parabolic blends through via
 points). The robot starts and ends at rest, exactly on the first and last waypoint;
 inside, a blend cuts its waypoint's corner by at most a * b^2 / 8 per joint (b: the
-blend's duration), so straight runs of many waypoints are crossed at full speed. Segment
-durations start at the fastest the speed limits allow and grow until the blends fit
-between them within the acceleration limits; a lone segment gets the rest-to-rest
-trapezoidal (or, when short, triangular) profile. All joints share the segment and blend
+blend's duration), so a nearly straight run of a few waypoints takes about as long as one
+segment would. Segment durations start at the fastest the speed limits allow and grow
+until the blends fit between them within the acceleration limits (a blend spans at most
+half of each neighbouring segment, so many very short segments are crossed slower); a lone
+segment gets the rest-to-rest trapezoidal (or, when short, triangular) profile. All joints share the segment and blend
 times, so every joint is within its limits. The planner validates these exact samples.
 """
 
