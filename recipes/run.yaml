@@ -26,8 +26,9 @@ compute_clock: wall      # a job's compute as the robot waits for it: wall | thr
 
 grip_force: 100.0        # N, closing force (the gripper recipe's range clamps it)
 release_margin: 0.01     # m: to release, the fingers open this much wider than the part
-disturb_radius: 0.06     # m: masked time: a plan made during the last pick whose target lies this close to
-                         #   the part just picked is dropped and made again from a fresh frame (it may have moved)
+disturb_radius: ${perception.buffer.disturbed_radius}  # m (one number with the buffer's): masked time: a plan made
+                         #   during the last pick whose target lies this close to the part just picked is dropped
+                         #   and made again from a fresh frame (it may have moved)
 start_tolerance: 0.01    # rad: a plan must start this close to the robot's joints
 window_minutes: 5        # metrics window (paper: 5 minutes)
 

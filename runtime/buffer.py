@@ -11,7 +11,9 @@ averaging are iterated twice, the second pass against the first pass's mean.
 Only tracks seen in the latest update with at least `min_observations` samples are exposed.
 A track is removed when a new view shows free space where its surface should be (observed
 depth well behind the rendered part over most of its expected visible pixels), or when the
-pick loop reports it picked or its grasp failed (the part may have moved).
+pick loop reports it picked or its grasp failed (the part may have moved), and so are its
+neighbours within `disturbed_radius` then (the pick may have moved them; in simulated runs,
+parts whose fused pose kept pre-pick samples failed with higher confidence than the rest).
 
 With `enabled: false` the buffer passes every estimate of the latest view through as a
 one-sample track: the paper's "No Memory" ablation.
@@ -88,9 +90,19 @@ class PoseBuffer:
 
     # -- the pick loop's side ------------------------------------------------------------
     def invalidate(self, track_id: int, reason: str) -> None:
-        """Forget a track: `picked`, `grasp_failed` (it may have moved), `free_space`."""
-        if self.tracks.pop(track_id, None) is not None:
-            self.removed.append((track_id, reason, self.iteration))
+        """Forget a track: `picked`, `grasp_failed` (it may have moved), `free_space`. A pick or a
+        failed grasp also forgets the tracks within `disturbed_radius` (`disturbed`): taking a part
+        out of a heap moves its neighbours, and their old samples would drag the fused pose back."""
+        tr = self.tracks.pop(track_id, None)
+        if tr is None:
+            return
+        self.removed.append((track_id, reason, self.iteration))
+        if reason in ("picked", "grasp_failed") and self.tracks:
+            ids = list(self.tracks)
+            c = centre(np.stack([self.tracks[i].pose for i in ids]), self.model.centroid)
+            near = np.linalg.norm(c - centre(tr.pose, self.model.centroid), axis=1) < float(self.cfg.disturbed_radius)
+            for i in np.asarray(ids)[near]:
+                self.invalidate(int(i), "disturbed")
 
     def exposed(self) -> list[Track]:
         """Tracks safe to act on: seen in the latest update, with enough observations."""

@@ -79,6 +79,8 @@ buffer:
   min_expected_px: 30    # a part expected to cover fewer pixels is not tested
   free_space_rays: 300   # rays cast over each track's box for the free-space test
   confidence_half: 3     # observations at which the count factor of the confidence is 1/2
+  disturbed_radius: 0.06 # m between centroids: a pick (or failed grasp) also forgets the tracks this near
+                         #   (their parts may have moved; their next two views make them targets again)
 scene:
   voxel: 0.005           # m; octree resolution
   stride: 3              # px; depth subsampling for the occupied voxels (3 px ~ 2 mm at 0.45 m)

@@ -112,6 +112,7 @@ def test_exposure_needs_two_observations_and_the_latest_view():
 def test_picked_parts_and_free_space_invalidate_tracks():
     model = sb.sample_model("part_a")
     cfg = sb.perception_cfg().buffer
+    cfg.disturbed_radius = 0.0  # the pile's neighbours stay (test_a_pick_forgets_the_tracks_it_may_have_disturbed)
     rng = np.random.default_rng(5)
     scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 6, rng))
     T_cam = sb.view_poses(1, rng)[0]
@@ -135,6 +136,30 @@ def test_picked_parts_and_free_space_invalidate_tracks():
     buf.update([noisy(T, rng, 0.5, 0.0005) for i, T in enumerate(scene.poses) if i not in (0, 1, 2)], [0.9] * 3, ev)
     assert ids[1] not in buf.tracks and ids[2] in buf.tracks
     assert (ids[1], "free_space") in [(r[0], r[1]) for r in buf.removed]
+
+
+def test_a_pick_forgets_the_tracks_it_may_have_disturbed():
+    """Neighbours within disturbed_radius of a picked (or failed) part lose their old samples, so a part
+    the pick moved is fused from new views only; farther tracks and free-space removals keep theirs."""
+    model = sb.sample_model("part_a")
+    cfg = sb.perception_cfg().buffer
+    r = float(cfg.disturbed_radius)
+    at = [0.0, 0.6 * r, 2.0 * r, -2.0 * r]  # along x: picked, a neighbour, two far away
+    poses = [transform(t=(x, 0.0, 0.0)) for x in at]
+    buf = PoseBuffer(model, cfg)
+    for _ in range(2):
+        buf.update(poses, [0.9] * 4)
+    ids = [min(buf.tracks.values(), key=lambda t: abs(t.pose[0, 3] - x)).id for x in at]
+    buf.invalidate(ids[3], "free_space")  # no neighbour within reach, and free space disturbs nothing
+    assert set(buf.tracks) == set(ids[:3])
+    buf.invalidate(ids[0], "picked")
+    assert set(buf.tracks) == {ids[2]} and (ids[1], "disturbed") in [(t, why) for t, why, _ in buf.removed]
+    moved = transform(t=(0.6 * r + 0.004, 0.0, 0.0))  # the neighbour, pushed 4 mm by the pick
+    buf.update([moved, poses[2]], [0.9, 0.9])
+    assert [t.pose[0, 3] for t in buf.exposed()] == [2.0 * r]  # the neighbour needs two new views ...
+    buf.update([moved, poses[2]], [0.9, 0.9])
+    fresh = [t for t in buf.exposed() if t.id not in ids]
+    assert len(fresh) == 1 and np.allclose(fresh[0].pose, moved)  # ... and is then where it now lies
 
 
 def test_buffer_off_passes_every_estimate_through():
