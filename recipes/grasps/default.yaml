@@ -22,6 +22,7 @@ nms:
   translation: 0.006     # m; two grasps closer than this in TCP position ...
   angle_deg: 25          # ... and this in rotation are the same grasp (also under symmetry)
 max_grasps: 600          # database size cap after NMS (best first)
+min_score: 0.0           # grasps scoring less are left out (the score: quality weights above, in [0, 1])
 symmetry_step_deg: 10    # continuous symmetry axes are sampled this finely when matching curation rules
 inspection:
   top_k: 12              # grippers drawn in grasps_top.png and grasps.glb

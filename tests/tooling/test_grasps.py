@@ -165,6 +165,15 @@ def test_independent_recheck_of_random_grasps(part_c, part_c_db):
         assert vol > 1e-10
 
 
+def test_min_score_keeps_exactly_the_grasps_scoring_that_much(part_c, part_c_db):
+    cut = float(np.median(part_c_db.score))
+    strong = generate(part_c, cfg=compose("object", ["grasps.samples=800", f"grasps.min_score={cut}"]))
+    assert 0 < len(strong) < len(part_c_db) and strong.score.min() >= cut
+    assert list(strong.ids) == [i for i, sc in zip(part_c_db.ids, part_c_db.score) if sc >= cut]
+    with pytest.raises(StageError, match="min_score"):
+        generate(part_c, cfg=compose("object", ["grasps.samples=800", "grasps.min_score=1.01"]))
+
+
 def pose_close(Ta, Tb, dist, angle) -> bool:
     return np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]) < dist and rotation_angle(Ta, Tb) < angle
 

@@ -56,7 +56,7 @@ def run(ctx: StageContext) -> None:
         raise StageError(f"the curation rules removed all {len(db)} grasps; loosen recipes/grasps/curation (grasps/curation)")
     ctx.log(
         f"    {stats['samples']} samples -> {stats['fit_stroke']} antipodal pairs in the stroke -> {stats['candidates']} "
-        f"candidates -> {stats['collision_free']} collision-free -> {stats['after_nms']} after NMS -> {len(curated)} curated"
+        f"candidates -> {stats['collision_free']} collision-free -> {stats['after_nms']} after NMS -> {stats['strong']} scoring at least min_score -> {len(curated)} curated"
     )
     out = ctx.bundle_dir
     np.savez_compressed(out / "grasps.npz", **curated.arrays())

@@ -338,6 +338,11 @@ def generate_grasps(mesh: trimesh.Trimesh, group: SymmetryGroup, gripper: Grippe
     wsum = float(w["friction"] + w["coverage"] + w["torque"])
     score = (w["friction"] * friction + w["coverage"] * coverage + w["torque"] * torque) / wsum
     keep = nms(T, score, group, float(c["nms"]["translation"]), np.deg2rad(float(c["nms"]["angle_deg"])), int(c["max_grasps"]))
+    stats.update(after_nms=int(len(keep)))
+    # NMS keeps the best of each neighbourhood, so cutting after it equals cutting before it.
+    keep = keep[score[keep] >= float(c["min_score"])]
+    if not len(keep):
+        raise StageError(f"no grasp scores grasps.min_score={c['min_score']} or more (best {score.max():.2f}); lower it")
     S = canonicalize(T[keep], group, float(c["nms"]["translation"]))
     Tk = S @ T[keep]
     R, t = S[:, None, :3, :3], S[:, None, :3, 3]
@@ -350,5 +355,5 @@ def generate_grasps(mesh: trimesh.Trimesh, group: SymmetryGroup, gripper: Grippe
         quality=np.stack([friction, coverage, torque], axis=1)[keep],
         ids=grasp_ids(Tk),
     )
-    stats.update(after_nms=len(db))
+    stats.update(strong=len(db))
     return db.sorted(), stats
