@@ -65,7 +65,8 @@ class Run:
         c = centre(np.stack([poses[i] for i in ids]), self.model.centroid)
         k = int(np.argmin(np.linalg.norm(c - centre(T_world_obj, self.model.centroid), axis=1)))
         re, te = pose_error(T_world_obj, poses[ids[k]], self.model.symmetry, self.model.centroid)
-        return {"part": int(ids[k]), "te_mm": te * 1e3, "re_deg": float(np.degrees(re))}
+        return {"part": int(ids[k]), "te_mm": te * 1e3, "re_deg": float(np.degrees(re)),
+                "awake": self.sim.world.awake_count()}  # parts the physics moves (its cost per step)
 
     def worker(self) -> Worker:
         return Worker(self.pipeline, self.timer)

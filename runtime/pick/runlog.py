@@ -7,8 +7,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `start`: the run's recipe and the cell;
 - `attempt`: one executed grasp: its phase times, viewpoint, pose confidence, grasp id and
   score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason; in simulation also
-  `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg),
-  for the reader (the loop never sees it);
+  `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
+  and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used;
 - `fault`: a camera fault, a collision, a planning timeout, a worker failure, an

@@ -296,6 +296,10 @@ class World:
             for hook in self.hooks:
                 hook()
 
+    def awake_count(self) -> int:
+        """Parts the physics currently simulates (the others are frozen)."""
+        return len(self._awake)
+
     def at_rest(self) -> bool:
         """Every part frozen: nothing in the bin moves."""
         return not self._awake
