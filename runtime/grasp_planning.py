@@ -278,7 +278,7 @@ class GraspPlanner:
                 walled = self.world.gripper_static_batch(T, self.openings[M_])
                 stats.t_stage1 += time.perf_counter() - t1
                 for p, m, blocked in zip(P_.tolist(), M_.tolist(), walled.tolist()):
-                    if stats.stage1_passed >= self.max_stage2 or time.perf_counter() - t0 > self.timeout:
+                    if stats.stage1_passed >= self.max_stage2 or time.thread_time() - c0 > self.timeout:
                         stats.failures["budget"] += 1  # stage-2 attempts or time spent: give up, re-acquire
                         return None, stats
                     stats.tried += 1

@@ -26,7 +26,8 @@ grasp:
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
   max_stage2: 12           # candidates taken through stage 2 per plan before giving up (re-acquire)
-  timeout: 1.0             # s, planning gives up after this (a planning timeout, logged by the pick loop)
+  timeout: 1.0             # s of the planning thread's CPU time (a busy machine's other load does not count), then
+                           #   planning gives up (a planning timeout, logged by the pick loop)
   place:                   # TCP pose for the release (world frame), tool pointing down; its yaw follows the TCP
     xyz: [-0.05, -0.50, 0.05]  # over the sim cell's tray (recipes/cell/sim.yaml, place.center), 25 cm above its top
     rpy: [3.141592653589793, 0.0, 0.0]

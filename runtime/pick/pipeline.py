@@ -131,7 +131,7 @@ class PickPipeline:
         info.update(candidates=stats.candidates, cut=stats.cut, tried=stats.tried, stage1_passed=stats.stage1_passed,
                     failures=dict(stats.failures), planning_ms=stats.t_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
-                    planning_timeout=bool(stats.failures.get("budget")) and stats.t_planning >= self.planner.timeout)
+                    planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
         if plan is not None:
             to_view = self.planner.move("to_view", plan.phase("to_place").end, job.next_view.q)
             retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
