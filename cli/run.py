@@ -84,11 +84,12 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
     num = lambda v, f=".1f": "-" if v is None else format(v, f)  # noqa: E731
     t = Table(title=f"{out}: {s['stopped']}")
     for col in ("MPPH", "SR", "EER", "picks", "attempts", "early exits", "collisions", "sim min", "wall min",
-                "planning p50 ms", "planning p95 ms", "robot waited s"):
+                "planning p50 ms", "planning p95 ms", "planning CPU p50/p95 ms", "robot waited s"):
         t.add_column(col, justify="right")
     t.add_row(num(s["mpph"], ".0f"), pct(s["sr"]), pct(s["eer"]), str(s["picks"]), str(s["attempts"]), str(s["early_exits"]),
               str(s["collisions"]), num(s["sim_minutes"]), num(s["wall_minutes"]), num(s["planning_ms_p50"]),
-              num(s["planning_ms_p95"]), num(s["robot_wait_s"]))
+              num(s["planning_ms_p95"]), f"{num(s['planning_cpu_ms_p50'])}/{num(s['planning_cpu_ms_p95'])}",
+              num(s["robot_wait_s"]))
     console.print(t)
     if s.get("outcomes"):
         console.print("outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items())))

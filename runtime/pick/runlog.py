@@ -144,6 +144,7 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
     duration = end[-1]["t"] if end else max((r["t"] for r in records), default=0.0)
     c = counts(records)
     plans = [r["planning_ms"] for r in records if r.get("planning_ms") is not None]
+    cpu_plans = [r["planning_cpu_ms"] for r in records if r.get("planning_cpu_ms") is not None]
     compute = [r["compute_s"] for r in records if r.get("compute_s") is not None]
     attempts = [r for r in records if r["kind"] == "attempt"]
     faults = Counter(r["fault"] for r in records if r["kind"] == "fault")
@@ -157,6 +158,8 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "faults": dict(faults),
         "sim_minutes": duration / 60, "wall_minutes": wall_s / 60,
         "planning_ms_p50": percentile(plans, 50), "planning_ms_p95": percentile(plans, 95),
+        # the planning thread's CPU time: what the wall time would be with a core to itself
+        "planning_cpu_ms_p50": percentile(cpu_plans, 50), "planning_cpu_ms_p95": percentile(cpu_plans, 95),
         "compute_s_p50": percentile(compute, 50), "compute_s_p95": percentile(compute, 95),
         "compute_cpu_s_p50": percentile([r["compute_cpu_s"] for r in records if r.get("compute_cpu_s") is not None], 50),
         "load_average": [r.get("load_average") for r in records if r["kind"] in ("start", "end")],

@@ -112,6 +112,9 @@ def test_report_cli_tables_runs_and_draws(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "run0" in out and "run1" in out and "80.0%" in out  # SR 4/5 of each run
     assert "oracle" in out and re.search(r"│\s+37\s+│", out) and "12.5" in out  # from run1's summary.json
+    assert main(["report", dirs[0], f"out={tmp_path / 'first.png'}", "minutes=1"]) == 0
+    out = capsys.readouterr().out  # the first simulated minute: attempts at 10, 20, 50 s (2 picked), one early exit
+    assert "66.7%" in out and "25.0%" in out and re.search(r"│\s+120\s+│", out) and "first 1 simulated minutes" in out
     assert cv2.imread(str(tmp_path / "cmp.png")) is not None
 
 
