@@ -43,11 +43,13 @@ def main(args: list[str]) -> int:
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"  # noqa: E731
     num = lambda v, f=".1f": "-" if v is None else format(v, f)  # noqa: E731
     for r in runs:
-        records = first(read_runlog(r), upto)
+        full = read_runlog(r)
+        records = first(full, upto)
         start = next((x for x in records if x["kind"] == "start"), {})
         s = summary(records, 0.0, window * 60.0)
         onoff = lambda v: "-" if v is None else ("on" if v else "off")  # noqa: E731
-        saved = _saved(r)
+        cut = upto is not None and any(x["t"] > upto * 60.0 for x in full)
+        saved = {} if cut else _saved(r)  # whole-run figures do not describe a cut run
         delivered = (saved.get("sim_truth") or {}).get("left_the_bin")
         t.add_row(r.name, str(start.get("segmenter", "-")), str(start.get("depth", "-")), onoff(start.get("buffer")),
                   onoff(start.get("masked")), num(s["mpph"], ".0f"), pct(s["sr"]), pct(s["eer"]), str(s["picks"]),
