@@ -33,9 +33,9 @@ run:
 	$(if $(bundle),,$(PICKALO) object obj=work/parts/part_b.stl)
 	$(PICKALO) run $(call args,cell bundle minutes parts buffer depth masked segmenter seed out) $(ARGS)
 
-# make report RUNS="runs/a runs/b" [out=report.png] [window=5]
+# make report RUNS="runs/a runs/b" [out=report.png] [window=5] [minutes=M]
 report:
-	$(PICKALO) report $(RUNS) $(call args,out window)
+	$(PICKALO) report $(RUNS) $(call args,out window minutes)
 
 # make eval DATA=<bop root> [sensor=xyz] [obj=10] [buffer=on|off|both] [segmenter=maskrcnn|oracle] out=DIR
 eval:
