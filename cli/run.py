@@ -6,6 +6,7 @@ DIR/summary.json, DIR/run.yaml (the resolved recipe) and DIR/report.png.
 
 from __future__ import annotations
 
+import signal
 import time
 from pathlib import Path
 
@@ -38,7 +39,19 @@ def _line(s: dict) -> str:
             f"SR {pct(s['sr'])} | EER {pct(s['eer'])} | MPPH {s['mpph']:6.0f} | last: {s['last']}")
 
 
+def stop_on_signals() -> None:
+    """SIGTERM (a service manager, `kill`) stops a run as Ctrl-C does: robot stopped, log and summary
+    complete; so does SIGINT where a shell started the run in the background with SIGINT ignored."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, interrupt)
+
+
 def main(args: list[str]) -> int:
+    stop_on_signals()
     console = Console(highlight=False, width=max(Console().width, 170))
     cfg = compose("run", [_switch(a) for a in args])
     if not cfg.out:

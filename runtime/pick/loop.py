@@ -180,9 +180,10 @@ class PickLoop:
             reason = f"time: {self.cfg.minutes:g} simulated minutes"
         except Stop as e:
             reason = str(e)
-        except KeyboardInterrupt:
-            reason = "interrupted (Ctrl-C): the robot stopped where it was"
-            self.write({"kind": "fault", "fault": "interrupted", "reason": "Ctrl-C", "action": "stop", "phase": self.phase})
+        except KeyboardInterrupt as e:
+            why = str(e) or "Ctrl-C"  # or the signal that cli/run.py turns into one
+            reason = f"interrupted ({why}): the robot stopped where it was"
+            self.write({"kind": "fault", "fault": "interrupted", "reason": why, "action": "stop", "phase": self.phase})
         except WorkerFailure as e:
             reason = "worker failure: the robot stopped at rest"
             self.write({"kind": "fault", "fault": "worker", "reason": str(e), "action": "stop", "phase": self.phase})

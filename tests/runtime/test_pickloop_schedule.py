@@ -135,6 +135,36 @@ def test_ctrl_c_leaves_the_robot_stopped_and_the_log_complete(tmp_path):
     assert on_disk["attempts"] == s["attempts"] == kinds.count("attempt") >= 1
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_sigterm_and_a_background_sigint_stop_the_run_like_ctrl_c(tmp_path, sig):
+    """`kill` (or Ctrl-C reaching a run its shell started with SIGINT ignored) ends it cleanly: summary written."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(HERE)!r})
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a non-interactive shell starts a background job
+        import scripted_cell as sc
+        from pickalo.cli.run import stop_on_signals
+        from pickalo.runtime.pick.loop import PickLoop
+        from pickalo.runtime.pick.runlog import RunLog
+        from pickalo.runtime.pick.worker import Worker
+        stop_on_signals()
+        class Robot(sc.Robot):
+            def execute(self, w, speed=1.0):
+                if len(self.executed) == 9:
+                    os.kill(os.getpid(), signal.{sig})
+                return super().execute(w, speed)
+        clock, timer = sc.Clock(), sc.FakeTimer()
+        PickLoop(sc.Camera(), Robot(clock), sc.Gripper(clock, []), sc.Views(), Worker(sc.Step(timer, 1.0), timer),
+                 RunLog({str(tmp_path / 'run')!r}), sc.config(True, 5.0)).run()
+    """)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rec = read_runlog(tmp_path / "run")
+    assert [r["kind"] for r in rec][-2:] == ["fault", "end"] and rec[-2]["reason"] == sig
+    assert rec[-1]["reason"].startswith(f"interrupted ({sig})")
+    assert (tmp_path / "run" / "summary.json").is_file()
+
+
 def test_a_killed_run_keeps_every_record_written(tmp_path):
     """SIGKILL in the middle of a motion: every record written before it is on disk and readable."""
     script = textwrap.dedent(f"""
