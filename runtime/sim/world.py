@@ -194,7 +194,10 @@ class World:
         pitch = float(cfg.drop.spacing) * D
         nx, ny = max(1, int((lx - D) / pitch) + 1), max(1, int((ly - D) / pitch) + 1)
         grid = np.array([((i - (nx - 1) / 2) * pitch, (j - (ny - 1) / 2) * pitch) for i in range(nx) for j in range(ny)])
-        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.hulls), physicsClientId=c)
+        # The body's frame is the part's centre of mass (pybullet's inertial frame), so the hulls, given in the
+        # object frame, sit at -com in it: the physical part is where part_pose() says (and the camera draws it).
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(self.hulls),
+                                      collisionFramePosition=(-self.T_obj_com[:3, 3]).tolist(), physicsClientId=c)
         per_batch = len(grid) * int(cfg.drop.layers_per_batch)
         top = 0.0  # heap top in the bin frame
         while len(self.parts) < n:

@@ -6,7 +6,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from pickalo.runtime.geometry import apply, transform
+from pickalo.runtime.geometry import apply, axis_angle, transform
 from pickalo.runtime.sim.cell import SimCell
 from pickalo.runtime.sim.hulls import decompose
 
@@ -98,5 +98,32 @@ def test_default_fill_reaches_about_half_the_bin(recipe, part_a):
         tops = np.array([apply(T, part_a.mesh.vertices)[:, 2].max() for T in w.part_poses().values()])
         height = (np.percentile(tops, 95) - w.bin.T_world_bin[2, 3]) / w.bin.inner[2]
         assert 0.35 < height < 0.8, f"heap fills {height:.2f} of the bin's height"
+    finally:
+        cell.close()
+
+
+def test_the_physical_part_is_where_its_pose_says(recipe, bundle_factory, sample_parts):
+    """Part B's centre of mass lies 17 mm up its axis from its frame's origin: the hulls pybullet
+    simulates must still sit where part_pose() (and so the camera, the oracle, the truth) puts the mesh."""
+    part_b = bundle_factory(sample_parts["part_b"], ["stages=[ingest]"])
+    assert np.linalg.norm(part_b.mesh.center_mass) > 0.01
+    cell = SimCell(recipe, part_b, seed=3, parts=6)
+    try:
+        w = cell.world
+        verts = part_b.mesh.vertices
+        floor = w.bin.T_world_bin[2, 3]
+        lowest = min(apply(T, verts)[:, 2].min() for T in w.part_poses().values())
+        assert abs(lowest - floor) < 0.002, f"the lowest part's mesh is {1e3 * (lowest - floor):.1f} mm off the bin floor"
+        # Lifted clear of the heap, tilted: rays down and up onto the drawn mesh's extremes hit the physical part there.
+        T = transform(axis_angle((1, 0, 0), 2.0), (*recipe.cell.place.center, 0.3))
+        w.place(1, T)
+        v = apply(T, verts)
+        for sign, extreme in ((1, v[:, 2].max()), (-1, v[:, 2].min())):
+            at = v[np.abs(v[:, 2] - extreme) < 1e-3]
+            p = at.mean(axis=0) if np.ptp(at[:, :2], axis=0).max() > 0 else at[0]
+            p = p + 1e-3 * (v.mean(axis=0) - p) * [1, 1, 0]  # a hair inside the outline
+            hit = pb.rayTest([p[0], p[1], p[2] + sign * 0.05], [p[0], p[1], p[2] - sign * 0.05], physicsClientId=w.client)[0]
+            assert hit[0] == w.parts[1], f"the ray onto the drawn part hit body {hit[0]}"
+            assert abs(hit[3][2] - p[2]) < 0.002, f"the physical part's surface is {1e3 * (hit[3][2] - p[2]):.1f} mm off"
     finally:
         cell.close()
