@@ -106,6 +106,9 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
     console.print(t)
     if s.get("outcomes"):
         console.print("outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items())))
+    if s.get("early_exit_blockers"):
+        console.print("early exits, every candidate blocked: by " + ", ".join(
+            f"{k} {v:.0%}" for k, v in s["early_exit_blockers"].items()) + " of those sampled")
     if s.get("sim_truth"):
         g = s["sim_truth"]
         console.print(f"simulator (ground truth): {g['left_the_bin']} of {g['parts_at_start']} parts left the bin, {g['in_the_bin']} remain")

@@ -134,6 +134,8 @@ class PlanStats:
     tried: int = 0  # taken through stage 1
     stage1_passed: int = 0
     failures: Counter = field(default_factory=Counter)  # reason -> count
+    blockers: Counter = field(default_factory=Counter)  # when every candidate tried collided: collision category ->
+    #   how many of a sample of them it blocks (with "sampled"), to tell a crowded heap from walls or phantom targets
     t_scene: float = 0.0  # s, loading the scene into the collision world
     t_rank: float = 0.0
     t_stage1: float = 0.0
@@ -209,6 +211,7 @@ class GraspPlanner:
             self.rim_clearance = float(c["grasp"]["rim_clearance"])
             self.max_stage2 = int(c["grasp"]["max_stage2"])
             self.timeout = float(c["grasp"]["timeout"])
+            self.diagnose = int(c["grasp"]["diagnose"])
             self.relaxed = frozenset(c["motion"]["relaxed"])
             motion = MotionConfig.from_recipe(c["motion"])
         except (KeyError, TypeError) as e:
@@ -299,11 +302,25 @@ class GraspPlanner:
                         stats.failures[s2] += 1
                         continue
                     return s2, stats
-            return None, stats
         finally:
             stats.cpu_planning = time.thread_time() - c0
             self.world.allow(None)
             self.world.hold(None)
+        if stats.tried and stats.failures["stage1: gripper in collision"] == stats.tried:
+            self._diagnose(targets, scores, stats)
+        return None, stats
+
+    def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
+        """Which collision categories block an even sample of the `tried` best candidates (outside the timed planning)."""
+        best = np.argsort(-scores, axis=None, kind="stable")[: stats.tried]
+        for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
+            p, m = divmod(k, len(self.candidates))
+            self.world.allow(p)
+            self.world.set_opening(self.opening(m))
+            T = self.grasp_pose(targets, p, m)
+            stats.blockers.update(c for c in CATEGORIES if self.world.gripper_collides(T, (c,)))
+            stats.blockers["sampled"] += 1
+        self.world.allow(None)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
         return targets.poses[p] @ self.candidates.T_obj_tcp[m]

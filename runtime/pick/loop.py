@@ -401,8 +401,8 @@ class PickLoop:
             "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "tried", "targets", "voxels", "instances",
-                                    "poses") if k in info},
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
+                                    "instances", "poses") if k in info},
         }
         self.iteration += 1
         self.early_in_row += 1

@@ -129,7 +129,7 @@ class PickPipeline:
             return StepResult(None, None, info)
         plan, stats = self.planner.plan(scene, job.q_start)
         info.update(candidates=stats.candidates, cut=stats.cut, tried=stats.tried, stage1_passed=stats.stage1_passed,
-                    failures=dict(stats.failures), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
+                    failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
                     planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
         if plan is not None:

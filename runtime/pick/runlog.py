@@ -10,7 +10,9 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
   and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
-  timed out): nothing was executed and the next viewpoint is used;
+  timed out): nothing was executed and the next viewpoint is used; when every candidate
+  tried collided, `blockers` says how many of a sample of them each collision category
+  (static, targets, voxels) blocks;
 - `fault`: a camera fault, a collision, a planning timeout, a worker failure, an
   interruption; with the action taken (`continue` or `stop`);
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the
@@ -169,7 +171,19 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "window_minutes": window_s / 60,
         "windows": windows(records, duration, window_s),
         "truth": truth_by_outcome(attempts),
+        "early_exit_blockers": blockers(records),
     }
+
+
+def blockers(records: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Over the early exits where every candidate collided: the fraction of the sampled candidates each
+    collision category blocks (one candidate may be blocked by several)."""
+    total = Counter()
+    for r in records:
+        if r["kind"] == "early_exit":
+            total.update(r.get("blockers", {}))
+    n = total.pop("sampled", 0)
+    return {k: v / n for k, v in sorted(total.items())} if n else {}
 
 
 def truth_by_outcome(attempts: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:

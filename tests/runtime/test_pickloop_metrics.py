@@ -45,6 +45,15 @@ def test_summary_and_windows_by_hand():
     assert w[0]["sr"] == pytest.approx(2 / 3) and w[1]["eer"] == pytest.approx(2 / 3) and w[2]["eer"] == 0.0
     assert [x["mpph"] for x in w] == pytest.approx([120.0, 60.0, 120.0])
     assert w[2]["minutes"] == pytest.approx(0.5)
+    assert s["early_exit_blockers"] == {}  # no early exit said what blocked it
+
+
+def test_early_exit_blockers_are_pooled_over_the_sampled_candidates():
+    rs = records()
+    rs[3]["blockers"] = {"sampled": 10, "voxels": 10, "targets": 4}
+    rs[6]["blockers"] = {"sampled": 30, "voxels": 15, "static": 30}
+    s = summary(rs, wall_s=600.0, window_s=60.0)
+    assert s["early_exit_blockers"] == pytest.approx({"static": 30 / 40, "targets": 4 / 40, "voxels": 25 / 40})
 
 
 def test_simulated_attempts_summarise_their_pose_error_per_outcome():

@@ -95,7 +95,10 @@ def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     assert plan is None
     assert stats.cut == math.ceil(0.18 * 6 * len(cell.planner.candidates)) and stats.tried == stats.cut
     assert set(stats.failures) == {"stage1: gripper in collision"}
+    # Why: the diagnosis samples the tried candidates; the walls (static) block each, no voxel exists here.
+    n = planning.grasp.diagnose
+    assert stats.blockers["sampled"] == n and stats.blockers["static"] == n and stats.blockers["voxels"] == 0
     everything = make_cell(OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0}}))
     plan, stats = everything.planner.plan(scene, everything.home)
-    assert plan is not None and plan.target == 5
+    assert plan is not None and plan.target == 5 and not stats.blockers  # a plan: nothing to diagnose
     assert stats.tried > 5 * len(everything.planner.candidates)
