@@ -82,8 +82,9 @@ def test_cube_every_grasp_is_30mm_on_opposite_faces(cube_db):
     assert len(cube_db) > 20
     for i in range(len(cube_db)):
         assert_cube_grasp(cube_db.T_obj_tcp[i], cube_db.contacts[i], cube_db.normals[i], cube_db.width[i])
-    # TCP at the contacts' midpoint (depth offset 0), descending scores in [0, 1]
-    assert np.allclose(cube_db.T_obj_tcp[:, :3, 3], cube_db.contacts.mean(axis=1), atol=1e-9)
+    # TCP at the contacts' midpoint moved by the recipe's depth offset along the approach; descending scores in [0, 1]
+    d = float(CFG.grasps.depth_offset)
+    assert np.allclose(cube_db.T_obj_tcp[:, :3, 3], cube_db.contacts.mean(axis=1) + d * cube_db.approach, atol=1e-9)
     assert np.all(np.diff(cube_db.score) <= 0) and 0 <= cube_db.score.min() and cube_db.score.max() <= 1
     # The gripper comes from outside: the approach points from the TCP toward the centre side.
     assert np.all(np.einsum("ij,ij->i", cube_db.approach, -cube_db.T_obj_tcp[:, :3, 3]) >= -1e-9)
@@ -92,8 +93,9 @@ def test_cube_every_grasp_is_30mm_on_opposite_faces(cube_db):
 
 
 def test_depth_offset_moves_the_tcp_along_the_approach(cube):
-    db = generate(cube, cfg=compose("object", ["grasps.samples=300", "grasps.depth_offset=0.004"]))
-    assert np.allclose(db.T_obj_tcp[:, :3, 3], db.contacts.mean(axis=1) + 0.004 * db.approach, atol=1e-9)
+    for d in (0.0, 0.004):
+        db = generate(cube, cfg=compose("object", ["grasps.samples=300", f"grasps.depth_offset={d}"]))
+        assert np.allclose(db.T_obj_tcp[:, :3, 3], db.contacts.mean(axis=1) + d * db.approach, atol=1e-9)
 
 
 def test_cylinder_widths_are_its_diameter():
