@@ -216,6 +216,8 @@ class GraspPlanner:
             motion = MotionConfig.from_recipe(c["motion"])
         except (KeyError, TypeError) as e:
             raise ConfigError(f"planning recipe lacks {e}; see recipes/planning/default.yaml") from e
+        if self.diagnose < 0:
+            raise ConfigError(f"grasp.diagnose must be >= 0 (0: no diagnosis), got {self.diagnose}")
         if not 0 < self.top_fraction <= 1:
             raise ConfigError(f"ranking.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not self.relaxed <= ALL:
@@ -311,8 +313,9 @@ class GraspPlanner:
         return None, stats
 
     def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
-        """Which collision categories block an even sample of the `tried` best candidates (outside the timed planning)."""
-        best = np.argsort(-scores, axis=None, kind="stable")[: stats.tried]
+        """Which collision categories block an even sample of the `tried` best candidates (after the planning time
+        is taken: it is not in planning_ms, only in the job's compute)."""
+        best = np.concatenate(list(ranked_chunks(scores, self.top_fraction, self.chunk)))[: stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)

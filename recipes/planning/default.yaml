@@ -25,7 +25,7 @@ grasp:
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
-  diagnose: 32             # when every candidate tried collides: this many of them are checked per collision
+  diagnose: 32             # when every candidate tried collides: this many of them (0: none) are checked per collision
                            #   category, logged as the early exit's `blockers` (voxels, targets, static)
   max_stage2: 12           # candidates taken through stage 2 per plan before giving up (re-acquire)
   timeout: 1.0             # s of the planning thread's CPU time (a busy machine's other load does not count), then

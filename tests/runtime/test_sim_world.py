@@ -120,7 +120,7 @@ def test_the_physical_part_is_where_its_pose_says(recipe, bundle_factory, sample
         v = apply(T, verts)
         for sign, extreme in ((1, v[:, 2].max()), (-1, v[:, 2].min())):
             at = v[np.abs(v[:, 2] - extreme) < 1e-3]
-            p = at.mean(axis=0) if np.ptp(at[:, :2], axis=0).max() > 0 else at[0]
+            p = at.mean(axis=0)
             p = p + 1e-3 * (v.mean(axis=0) - p) * [1, 1, 0]  # a hair inside the outline
             hit = pb.rayTest([p[0], p[1], p[2] + sign * 0.05], [p[0], p[1], p[2] - sign * 0.05], physicsClientId=w.client)[0]
             assert hit[0] == w.parts[1], f"the ray onto the drawn part hit body {hit[0]}"
