@@ -34,10 +34,10 @@ window_minutes: 5        # metrics window (paper: 5 minutes)
 
 verify:                  # gripper checks from its encoders (paper: epsilon = 0.1 mm)
   empty_width: 0.0001    # m: fingers closer than this after closing (or after a carried motion) hold nothing
-  slip_speed: 0.08       # m/s: fingers closing faster than this while carrying: the part slips or fell.
-                         #   The paper's 0.1 mm/s is a stalled real motor; the simulated pads creep under
-                         #   load while the arm accelerates (held parts measured up to ~56 mm/s over 0.1 s,
-                         #   lost ones 90-150 mm/s), so the sim cell needs this; a real cell sets its own.
+  slip_speed: 0.04       # m/s: fingers closing faster than this while carrying: the part slips or fell.
+                         #   The paper's 0.1 mm/s is a stalled real motor; the simulated contacts give a little
+                         #   while the arm accelerates (held parts measured up to 15 mm/s over 0.1 s, lost
+                         #   ones 110-390 mm/s), so the sim cell needs this; a real cell sets its own.
   slip_window: 0.1       # s: ... on average over this long (single-sample encoder jitter is not a slip)
 
 perceive:                # per view, in the masked-time worker

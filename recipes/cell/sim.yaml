@@ -60,6 +60,8 @@ robot:
 
 gripper:                 # the simulated fingers (geometry, stroke and force: the gripper recipe)
   pad_friction: 1.0      # rubber pads on steel
+  pad_patch_radius: 0.005  # m: a pressed pad touches the part over a patch this big (its torsional friction)
+  coupling_force: 10000.0  # N: the linkage coupling the fingers (a gear constraint) holds them level up to this
   speed: 0.15            # m/s opening / closing speed (Robotiq 2F-85: 0.02-0.15)
   stall_speed: 0.005     # m/s: fingers slower than this have stopped (on a part or closed); the pads
                          #   creep at 2-5 mm/s for a while on a part that settles between them

@@ -3,7 +3,9 @@
 # shared by the simulated cell and the kinematics. Frames: world == robot base (DH base frame).
 name: ur5e
 speed: [3.1416, 3.1416, 3.1416, 3.1416, 3.1416, 3.1416]   # rad/s per joint used for timing (<= 180 deg/s)
-acceleration: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0]               # rad/s^2 per joint (trapezoidal profiles)
+acceleration: [10.0, 10.0, 10.0, 10.0, 10.0, 10.0]         # rad/s^2 per joint (trapezoidal profiles). URScript's movej
+                                                            #   accepts up to 40 (ur_rtde checks that range); 10 is brisk
+                                                            #   pick-and-place; 5 costs ~25 % of the motion time
 home: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]        # rad: upright, tool pointing down
 # Joints that put the wrist camera over the bin centre, looking down (found by IK once; the
 # pick loop chooses its own viewpoints).

@@ -9,6 +9,7 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason; in simulation also
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
   and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
+  `touches` counts the contacts of robot links with other parts, `touched` names those links per phase;
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate
   tried collided, `blockers` says how many of a sample of them each collision category

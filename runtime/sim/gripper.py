@@ -1,9 +1,16 @@
 """The simulated two-finger gripper: physical fingers under force control, and its encoders.
 
-Each finger is a prismatic link of the robot body (sim/robot.py), driven by a velocity
-motor whose force is capped at the commanded grip force: closing, a finger moves at the
-recipe's speed until it stalls against a part (squeezing it with that force) or reaches the
-fully closed stop. Whether a part is then held, slips while lifting or was missed follows
+Each finger is a prismatic link of the robot body (sim/robot.py). Closing, velocity motors
+capped at the grip force move both at the recipe's speed until they stall against a part or
+reach the fully closed stop; then the grip force itself is applied as the joints' force,
+because a stalled velocity motor is one more row of the contact solver and at 20 iterations
+squeezed with ~45 N whatever its limit. A gear constraint couples the fingers as the 2F-85's
+linkage does: uncoupled, two fingers pressing against each other through a held part let the
+pair drift sideways (~5 mm/s) and the part creep out of the grip. The pads are compliant
+rubber touching a part over a patch, whose torsional friction (2/3 mu N a for a disc of
+radius a) Bullet's point contacts lack: it is the pads' spinning friction (Bullet combines it
+with the part's lateral friction into mu * 2a/3); without it a part held by a thin rim swings
+about the grasp axis. Whether a part is then held, slips while lifting or was missed follows
 from contact and friction in the simulation, never from ground truth. The encoders read
 what a Robotiq reports: the distance between the pads and the fingers' speed.
 """
@@ -30,6 +37,7 @@ class SimGripper:
     def __init__(self, world: World, robot: SimRobot, model: Gripper, cfg: Any) -> None:
         self.world, self.robot, self.model, self.cfg = world, robot, model, cfg
         self.closed = False
+        self.squeeze = 0.0  # N per pad, applied as the motor's force while the fingers hold a part
         self._log: deque[tuple[float, float, float]] = deque(maxlen=LOG_STEPS)
         robot.holding = lambda: self.closed
         world.hooks.append(self._record)
@@ -39,17 +47,39 @@ class SimGripper:
         """Set pad friction and open fully (after every world reset; no time passes)."""
         c, body = self.world.client, self.world.robot
         self.joints = [self.robot.index[name] for name in FINGERS]
+        mu = float(self.cfg.pad_friction)
         for j in self.joints:
-            pb.changeDynamics(body, j, lateralFriction=float(self.cfg.pad_friction), frictionAnchor=1, physicsClientId=c)
+            pb.changeDynamics(body, j, lateralFriction=mu, spinningFriction=mu * 2 * float(self.cfg.pad_patch_radius) / 3,
+                              frictionAnchor=1, physicsClientId=c)
             pb.resetJointState(body, j, self.model.stroke_max / 2, physicsClientId=c)
+        right, left = self.joints
+        link = pb.createConstraint(body, right, body, left, pb.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        pb.changeConstraint(link, gearRatio=-1.0, maxForce=float(self.cfg.coupling_force), erp=1.0, physicsClientId=c)
         self.closed = False
+        self.squeeze = 0.0
         self._log.clear()
         self._drive(+1.0, self.model.force_max)
 
     def _drive(self, direction: float, force: float) -> None:
+        """Both fingers at the recipe's speed (the gear only evens out the solver's differences)."""
         v = direction * float(self.cfg.speed) / 2
+        self.squeeze = 0.0
         pb.setJointMotorControlArray(self.world.robot, self.joints, pb.VELOCITY_CONTROL, targetVelocities=[v, v],
                                      forces=[force, force], physicsClientId=self.world.client)
+
+    def _hold(self, force: float) -> None:
+        """Squeeze with the grip force itself once the fingers stalled on a part: a stalled velocity
+        motor is a row of the contact solver, which at 20 iterations delivers only ~45 N whatever its
+        limit (150 iterations reach 200 N); an applied joint force is exact."""
+        pb.setJointMotorControlArray(self.world.robot, self.joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0, 0.0],
+                                     forces=[0.0, 0.0], physicsClientId=self.world.client)
+        self.squeeze = force
+        self._press()
+
+    def _press(self) -> None:
+        if self.squeeze > 0:  # pybullet applies a joint force for one step only
+            pb.setJointMotorControlArray(self.world.robot, self.joints, pb.TORQUE_CONTROL, forces=[-self.squeeze] * 2,
+                                         physicsClientId=self.world.client)
 
     def _state(self) -> tuple[float, float]:
         """Encoder (width, closing speed); the width saturates at the hard stops as a real one does."""
@@ -58,6 +88,7 @@ class SimGripper:
         return width, -(s[0][1] + s[1][1])
 
     def _record(self) -> None:
+        self._press()
         w, v = self._state()
         self._log.append((self.world.time, w, v))
 
@@ -85,6 +116,7 @@ class SimGripper:
         if not self.closed and abs(w - target) < float(self.cfg.at_target) and abs(v) < float(self.cfg.stall_speed):
             return  # already there (opened while the arm moved)
         self.closed = False
+        self.squeeze = 0.0
         if full:
             self._drive(+1.0, self.model.force_max)
         else:
@@ -100,6 +132,7 @@ class SimGripper:
         self._drive(-1.0, f)
         self.closed = True
         self._run_until_stalled()
+        self._hold(f)
 
     def width(self) -> float:
         return self._state()[0]

@@ -4,7 +4,7 @@ the planner and pybullet physics.
 
 The test's own ground truth comes from the simulator, never seen by the loop: a hook on the
 physics steps makes a grasp empty (the part is taken away as the fingers start to close) or
-makes it slip (the pads lose their friction once the part is lifted); the encoder checks
+makes it slip (once lifted, the pads lose their friction and the part drops out); the encoder checks
 must say so. Undisturbed, the loop picks the parts and they leave the bin.
 """
 
@@ -117,9 +117,12 @@ def test_a_slipping_grasp_is_caught_by_the_velocity_check(bundle_b, cache, tmp_p
             return
         z = w.part_pose(pid)[2, 3]
         state.setdefault("z0", z)
-        if z > state["z0"] + 0.01:  # lifted 1 cm: the pads lose their grip
-            for j in g.joints:
-                pb.changeDynamics(w.robot, j, lateralFriction=0.0, physicsClientId=w.client)
+        if z > state["z0"] + 0.01:  # lifted 1 cm: the pads lose their grip and the part drops out of them
+            for j in g.joints:  # (friction alone is not enough: a hull's facets can wedge between the pads)
+                pb.changeDynamics(w.robot, j, lateralFriction=0.0, spinningFriction=0.0, physicsClientId=w.client)
+            T = w.part_pose(pid)
+            T[2, 3] -= 0.035
+            w.place(pid, T)
             state["done"] = pid
 
     s, rec, _, _ = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=3"), let_it_slip, first_attempt_only())

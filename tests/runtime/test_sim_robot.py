@@ -108,7 +108,9 @@ def test_a_scripted_grasp_lifts_the_part_and_the_encoder_reads_its_width(recipe,
         assert abs(width - 0.030) < 0.0015  # the part's 30 mm side
         T1 = cell.world.part_pose(1)
         assert T1[2, 3] - T0[2, 3] > 0.2  # lifted with the gripper
-        assert abs(cell.gripper.width() - 0.030) < 0.0015 and abs(cell.gripper.velocity()) < 0.005
+        # Held with the full grip force, the pads rest on Bullet's 1 mm collision margin of each hull:
+        # the encoder reads ~2 mm more than the part (closing, the fingers briefly press into it).
+        assert abs(cell.gripper.width() - 0.032) < 0.0015 and abs(cell.gripper.velocity()) < 0.005
         trace = cell.gripper.trace(t_lift)
         assert len(trace) > 50 and np.all(trace[:, 1] > 0.025)  # held all the way up
     finally:
@@ -157,5 +159,45 @@ def test_a_part_released_over_the_tray_leaves_the_bin(recipe, part_a):
         cell.gripper.open()
         cell.world.step(60)
         assert 1 not in cell.world.parts and cell.world.removed == [1]
+    finally:
+        cell.close()
+
+
+@pytest.fixture(scope="module")
+def part_b(bundle_factory, sample_parts):
+    return bundle_factory(sample_parts["part_b"], ["stages=[ingest]"])
+
+
+def test_a_part_held_by_a_thin_rim_neither_drifts_nor_swings(recipe, part_b):
+    """Part B held across its 5 mm flange, its axis horizontal: the body hangs 14 mm off the grasp
+    axis. The coupled fingers keep it centred (uncoupled, the pair drifted ~5 mm/s along the
+    closing axis: 4 mm here) and the pads' torsional friction keeps it from swinging about that
+    axis (with point contacts only it swings through ~30 degrees and back)."""
+    import pybullet as pb
+
+    cell = SimCell(recipe, part_b, seed=0, parts=1)
+    try:
+        w, kin = cell.world, kinematics(cell)
+        tcp_pose = lambda: cell.robot.flange_pose() @ cell.gripper_model.T_flange_tcp  # noqa: E731
+        # TCP x across the flange (radius 18 mm) at its mid-plane, approaching along the part's y.
+        T_obj_tcp = transform(np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]), (0.0, 0.0, 0.0025))
+        T = top_down([1.0, 0, 0], w.bin.T_world_bin[:3, 3] + [0.0, 0.0, 0.12])  # in free air over the bin
+        q_pre, q_grasp, q_up = joints_for(kin, [lifted(T, 0.08), T, lifted(T, 0.1)], cell.robot.joints())
+        cell.robot.reset_joints(q_pre)
+        pb.setGravity(0, 0, 0, physicsClientId=w.client)  # the part floats where it is put while the fingers close
+        w.place(1, T @ np.linalg.inv(T_obj_tcp))
+        cell.gripper.open(0.04)
+        cell.robot.execute(q_grasp[None], speed=0.5)
+        cell.gripper.close(100.0)
+        cell.robot.wait(0.1)  # the squeeze settles (the fingers centre on the part)
+        assert abs(cell.gripper.width() - 0.038) < 0.003  # the 36 mm flange + Bullet's hull margin
+        held = np.linalg.inv(tcp_pose()) @ w.part_pose(1)
+        pb.setGravity(0, 0, -recipe.cell.physics.gravity, physicsClientId=w.client)
+        cell.robot.wait(0.5)
+        assert cell.robot.execute(q_up[None]).completed
+        cell.robot.wait(0.3)
+        now = np.linalg.inv(tcp_pose()) @ w.part_pose(1)
+        turn = np.degrees(np.arccos(np.clip((np.trace(held[:3, :3].T @ now[:3, :3]) - 1) / 2, -1, 1)))
+        assert np.linalg.norm(now[:3, 3] - held[:3, 3]) < 1e-3 and turn < 3.0, (now[:3, 3] - held[:3, 3], turn)
     finally:
         cell.close()
