@@ -16,7 +16,9 @@ ik:                        # damped least squares on the flange (runtime/kinemat
 ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_height (paper, Grasp Ranking)
   weights: {align: 0.4, yaw: 0.15, conf: 0.25, height: 0.2}
   top_fraction: 0.18       # only the best 18% of the ranked candidates are checked
-  symmetry_step_deg: 15    # continuous symmetry axes are instantiated this finely
+  symmetry_step_deg: 24    # continuous symmetry axes are instantiated this finely: the grasp database's own
+                           #   resolution (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg); 15 deg
+                           #   made 1.6x the candidates, all checked in a crowded heap (make bench ONLY=planning, CPU p50: 35 -> 17 ms)
   chunk: 64                # candidates sorted at a time, best first (an implementation detail of the cut)
 
 grasp:
