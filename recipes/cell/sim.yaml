@@ -53,7 +53,9 @@ drop:
   layers_per_batch: 3    # layers spawned at once before settling
 
 robot:
-  stop_force: 150.0      # N: a contact pushing harder than this stops the arm (protective stop)
+  stop_force: 150.0      # N: contacts pushing harder than this in all ...
+  stop_window: 0.05      # s ... on average over this long stop the arm (a UR protective stop; its force limit
+                         #   takes up to 250 ms to detect a violation)
   motor_torque: 2000.0   # N m: position-controlled joints track the timed path stiffly
   position_gain: 0.3     # pybullet position-control gains
   velocity_gain: 1.0

@@ -5,13 +5,16 @@
 the pad's distance from the TCP) and the camera housing at the hand-eye transform. The arm
 joints are position controlled along the timed path (runtime/timing.py), so their motion
 takes the time the UR5e's limits allow and a held part rides along under friction.
-Contacts of any robot link during a motion are collision events; a contact pushing harder
-than `stop_force` halts the arm, like a UR protective stop.
+Contacts of any robot link during a motion are collision events; contacts pushing harder
+than `stop_force` in all, on average over `stop_window`, halt the arm like a UR protective
+stop (whose force limit has a detection time: a one-step impulse of a finger brushing a part
+is not a stop).
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -155,11 +158,12 @@ class SimRobot:
         w, c = self.world, self.world.client
         t0, seen = w.time, {}
         stop = float(self.cfg.stop_force)
+        window = deque(maxlen=max(1, int(round(float(self.cfg.stop_window) / w.dt))))
         completed = True
         for k in range(1, len(t)):
             self._hold(q[k], qd[k])
             w.step(1)
-            halted = False
+            force = 0.0
             for cp in pb.getContactPoints(bodyA=w.robot, physicsClientId=c):
                 if float(cp[8]) > 0.0:
                     continue  # a gap within Bullet's contact margin: near, not touching
@@ -172,8 +176,9 @@ class SimRobot:
                     seen[key] = Collision(time=w.time - t0, link=link, other=other, depth=depth, position=np.array(cp[5]))
                 else:
                     seen[key].depth = max(seen[key].depth, depth)
-                halted |= float(cp[9]) > stop
-            if halted:
+                force += float(cp[9])
+            window.append(force)
+            if sum(window) / window.maxlen > stop:
                 completed = False
                 self._hold(self.joints())
                 break
