@@ -56,7 +56,6 @@ class SimGripper:
         link = pb.createConstraint(body, right, body, left, pb.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c)
         pb.changeConstraint(link, gearRatio=-1.0, maxForce=float(self.cfg.coupling_force), erp=1.0, physicsClientId=c)
         self.closed = False
-        self.squeeze = 0.0
         self._log.clear()
         self._drive(+1.0, self.model.force_max)
 
@@ -116,10 +115,10 @@ class SimGripper:
         if not self.closed and abs(w - target) < float(self.cfg.at_target) and abs(v) < float(self.cfg.stall_speed):
             return  # already there (opened while the arm moved)
         self.closed = False
-        self.squeeze = 0.0
         if full:
             self._drive(+1.0, self.model.force_max)
         else:
+            self.squeeze = 0.0
             for j in self.joints:
                 pb.setJointMotorControl2(self.world.robot, j, pb.POSITION_CONTROL, targetPosition=target / 2,
                                          force=self.model.force_max, maxVelocity=float(self.cfg.speed) / 2,
