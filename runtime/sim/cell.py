@@ -30,10 +30,14 @@ class SimCell:
         T_flange_cam = pose_from_recipe(cfg.robot.T_flange_cam)
         urdf = write_cell_urdf(cell_urdf(self.gripper_model, T_flange_cam, cfg.camera.body), cache)
         self.world = World(cfg.cell, bundle.mesh, float(bundle.part["mass"]), urdf, cache)
-        self.robot = SimRobot(self.world, cfg.robot, cfg.cell)
-        self.gripper = SimGripper(self.world, self.robot, self.gripper_model, cfg.cell.gripper)
-        self.camera = SimCamera(self.world, self.robot, cfg.camera, T_flange_cam, cfg.cell)
-        self.reset(seed, parts)
+        try:
+            self.robot = SimRobot(self.world, cfg.robot, cfg.cell)
+            self.gripper = SimGripper(self.world, self.robot, self.gripper_model, cfg.cell.gripper)
+            self.camera = SimCamera(self.world, self.robot, cfg.camera, T_flange_cam, cfg.cell)
+            self.reset(seed, parts)
+        except BaseException:  # a refused recipe (or Ctrl-C while filling the bin) leaves no simulation open
+            self.world.close()
+            raise
 
     def reset(self, seed: int | None = None, parts: int | None = None) -> None:
         """A new bin (the recipe's seed first, then the next seed each time, unless given)."""

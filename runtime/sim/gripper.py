@@ -24,6 +24,7 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
+from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.gripper import Gripper
 from pickalo.runtime.sim.robot import FINGERS, SimRobot
 from pickalo.runtime.sim.world import World
@@ -35,6 +36,11 @@ class SimGripper:
     """The `Gripper` protocol on the fingers of a `SimRobot`."""
 
     def __init__(self, world: World, robot: SimRobot, model: Gripper, cfg: Any) -> None:
+        bad = [k for k in ("pad_friction", "coupling_force", "speed") if not float(cfg[k]) > 0]
+        bad += [] if float(cfg.pad_patch_radius) >= 0 else ["pad_patch_radius"]
+        if bad:
+            raise ConfigError(f"cell recipe gripper: {', '.join(f'{k}={cfg[k]}' for k in bad)} out of range "
+                              "(friction, coupling force and speed > 0, pad_patch_radius >= 0)")
         self.world, self.robot, self.model, self.cfg = world, robot, model, cfg
         self.closed = False
         self.squeeze = 0.0  # N per pad, applied as the motor's force while the fingers hold a part

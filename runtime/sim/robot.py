@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from pickalo.runtime import timing, ur5e
 from pickalo.runtime.cell import Collision, MotionResult
-from pickalo.runtime.errors import InputError
+from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, transform
 from pickalo.runtime.gripper import Gripper
 from pickalo.runtime.sim.world import World, pose_of
@@ -95,6 +95,9 @@ class SimRobot:
         self.amax = np.asarray(robot_cfg.acceleration, dtype=np.float64)
         self.home = np.asarray(robot_cfg.home, dtype=np.float64)
         self.cfg = cell_cfg.robot
+        if not (float(self.cfg.stop_force) > 0 and float(self.cfg.stop_window) > 0):
+            raise ConfigError(f"cell recipe robot.stop_force (N) and robot.stop_window (s) must be > 0, "
+                              f"got {self.cfg.stop_force}, {self.cfg.stop_window}")
         self.holding: Callable[[], bool] = lambda: False  # the gripper's: fingers closed on something
         self.lower = -np.asarray(ur5e.JOINT_LIMIT)
         self.upper = np.asarray(ur5e.JOINT_LIMIT)

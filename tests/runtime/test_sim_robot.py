@@ -201,3 +201,13 @@ def test_a_part_held_by_a_thin_rim_neither_drifts_nor_swings(recipe, part_b):
         assert np.linalg.norm(now[:3, 3] - held[:3, 3]) < 1e-3 and turn < 3.0, (now[:3, 3] - held[:3, 3], turn)
     finally:
         cell.close()
+
+
+@pytest.mark.parametrize("bad", ["cell.gripper.pad_patch_radius=-0.001", "cell.gripper.coupling_force=0",
+                                 "cell.robot.stop_window=0"])
+def test_out_of_range_gripper_and_stop_settings_are_refused(tmp_path, part_a, bad):
+    from pickalo.runtime.errors import ConfigError
+    from sim_helpers import sim_recipe
+
+    with pytest.raises(ConfigError, match=bad.split(".")[-1].split("=")[0]):
+        SimCell(sim_recipe(tmp_path, bad), part_a, seed=0, parts=0)
