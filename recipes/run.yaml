@@ -52,6 +52,9 @@ faults:                  # continue | stop, per fault; every fault is logged wit
   planning_timeout: continue  # planning gave up (planning.grasp.timeout): counted as an early exit
   camera: continue       # capture failed: the next viewpoint is tried
   max_in_row: 5          # this many faults in a row stop the run whatever the above says
+  recover_speed: 1.0     # after a protective stop the arm backs out along its path at this fraction of its limits
+                         #   (the path is known free; at 0.25 fingers pressed into the heap stopped it again, 4 of 6 times)
+  recover_tries: 3       # ... in this many tries, each from where the last stopped, before the run stops
 
 stop:
   early_exits_in_row: 24 # this many early exits in a row: nothing pickable is left (the bin is empty)

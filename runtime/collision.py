@@ -148,8 +148,9 @@ class _View:
         self.category, self.first = category, first
         self.geom, self.model = gm, body.model
         self.data = pin.GeometryData(gm)
+        sink = body.held_tolerance + (body.static_clearance if category == "static" else 0.0)
         for k in np.flatnonzero(self.kind == HELD):  # a grasped part rests on things: let it touch them
-            self.data.collisionRequests[int(k)].security_margin = -body.held_tolerance
+            self.data.collisionRequests[int(k)].security_margin = -sink
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
         self.active = np.ones(len(self.kind), bool)
@@ -202,6 +203,7 @@ class _Body:
         self.movers = np.array([i for i, o in enumerate(geom.geometryObjects) if o.parentJoint != 0], dtype=int)
         self.self_pairs: list[tuple[int, int]] = []
         self.held_tolerance = 0.0
+        self.static_clearance = 0.0  # how much the static boxes were grown by (the held part does not keep it)
         self.views: dict[str, _View | None] = {c: None for c in CATEGORIES}
         self.placements: dict[int, pin.SE3] = {}  # moving-piece placements that differ from robot_geom
 
@@ -238,12 +240,17 @@ class CollisionWorld:
     """Collision queries of the arm (joints) and of the free gripper (TCP poses) vs the scene."""
 
     def __init__(self, kin: Kinematics, gripper: Gripper, part_mesh: tuple[np.ndarray, np.ndarray] | None = None,
-                 corridor: float = 0.0, home: np.ndarray | None = None, held_tolerance: float = 0.0):
+                 corridor: float = 0.0, home: np.ndarray | None = None, held_tolerance: float = 0.0,
+                 static_clearance: float = 0.0):
         """`part_mesh`: (vertices, faces) of the part, object frame; `corridor`: length of the free
         gripper's approach sweep; `home`: a configuration known to be free, whose arm
         self-contacts are artefacts of the simplified shapes and are not checked;
         `held_tolerance`: how far (m) a held part may sink into what it touches (coal allows a
-        negative margin for convex shapes only, so the held part is its convex hull)."""
+        negative margin for convex shapes only, so the held part is its convex hull);
+        `static_clearance`: how far (m) the arm and gripper keep from the static boxes (each is
+        grown by it; a held part still rests on them within `held_tolerance`)."""
+        if static_clearance < 0 or held_tolerance < 0:
+            raise ConfigError(f"static_clearance and held_tolerance are distances >= 0, got {static_clearance}, {held_tolerance}")
         self.kin, self.gripper = kin, gripper
         self.part = None if part_mesh is None else coal_mesh(*part_mesh)
         self.part_vertices = np.zeros((0, 3)) if part_mesh is None else np.asarray(part_mesh[0], dtype=np.float64)
@@ -267,6 +274,7 @@ class CollisionWorld:
         kinds.append(HELD)
         self._arm = _Body(kin.model, geom, kinds)
         self._arm.self_pairs = self._self_pairs(geom, home)
+        self.static_clearance = float(static_clearance)
         self._arm.held_tolerance = float(held_tolerance)
 
         # The free gripper: a free-flyer joint at the TCP carrying the pieces and the corridor.
@@ -281,6 +289,8 @@ class CollisionWorld:
             fkinds.append(CORRIDOR if p.name.startswith("corridor") else FINGER if p.side else BODY)
             self._free_pieces.append((gid, p))
         self._free = _Body(free, fgeom, fkinds)
+        for body in self.bodies:
+            body.static_clearance = self.static_clearance
         self._static_key: tuple | None = None
         self._capacity = 0  # target slots in the views
         self._voxels = None
@@ -310,7 +320,8 @@ class CollisionWorld:
             raise InputError("target poses were given to a collision world built without the part's mesh")
         key = tuple((b.name, tuple(b.extents), np.asarray(b.T_world_box, dtype=np.float64).tobytes()) for b in static)
         if key != self._static_key:
-            objs = [(b.name, coal.Box(*b.extents), _se3(b.T_world_box)) for b in static]
+            grow = 2 * self.static_clearance
+            objs = [(b.name, coal.Box(*(float(e) + grow for e in b.extents)), _se3(b.T_world_box)) for b in static]
             for body in self.bodies:
                 body.views["static"] = _View(body, "static", objs, np.full(len(objs), -1))
             self._static_key = key

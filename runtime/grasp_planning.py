@@ -239,7 +239,7 @@ class GraspPlanner:
         kin = Kinematics.from_recipes(robot, gripper, planning)
         mesh = bundle.mesh
         world = CollisionWorld(kin, gripper, (mesh.vertices, mesh.faces), float(g["pre_grasp"]),
-                               np.asarray(robot["home"], dtype=np.float64), float(g["held_tolerance"]))
+                               np.asarray(robot["home"], dtype=np.float64), float(g["held_tolerance"]), float(g["static_clearance"]))
         static, T_world_bin, rim_z = cell_geometry(cell)
         world.set_scene(static)
         cand = Candidates.from_bundle(bundle, math.radians(float(to_plain(planning)["ranking"]["symmetry_step_deg"])))

@@ -27,6 +27,8 @@ grasp:
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
+  static_clearance: 0.002  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): a plan
+                           #   grazing the bin by 0.01 mm at the lift's start is a collision on the cell
   diagnose: 32             # when every candidate tried collides: this many of them (0: none) are checked per collision
                            #   category, logged as the early exit's `blockers` (voxels, targets, static)
   max_stage2: 12           # candidates taken through stage 2 per plan before giving up (re-acquire)

@@ -72,6 +72,8 @@ class LoopConfig:
     start_tolerance: float  # rad: a plan must start where the robot stands
     release_margin: float  # m: the fingers open this much wider than the part to let it go
     disturb_radius: float  # m: an overlapped plan whose target lies this close to the part just picked is redone
+    recover_speed: float  # fraction of the arm's limits for backing out after a protective stop
+    recover_tries: int  # tries at it (each from where the last stopped) before the run stops
 
     @classmethod
     def from_recipe(cls, cfg: Any) -> LoopConfig:
@@ -81,12 +83,16 @@ class LoopConfig:
             out = cls(bool(c["masked"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
                       Verification.from_recipe(c["verify"]), on_fault, int(c["faults"]["max_in_row"]),
                       int(c["stop"]["early_exits_in_row"]), float(c["window_minutes"]) * 60.0, float(c["start_tolerance"]),
-                      float(c["release_margin"]), float(c["disturb_radius"]))
+                      float(c["release_margin"]), float(c["disturb_radius"]), float(c["faults"]["recover_speed"]),
+                      int(c["faults"]["recover_tries"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"run recipe lacks or mistypes {e}; see recipes/run.yaml") from e
         bad = {k: v for k, v in on_fault.items() if v not in ACTIONS}
         if bad:
             raise ConfigError(f"run recipe faults: each of {FAULTS} is one of {ACTIONS}, got {bad}")
+        if not (0 < out.recover_speed <= 1 and out.recover_tries >= 1):
+            raise ConfigError(f"run recipe faults: recover_speed in (0, 1] and recover_tries >= 1, "
+                              f"got {out.recover_speed}, {out.recover_tries}")
         return out
 
 
@@ -387,13 +393,17 @@ class PickLoop:
         return outcome, reason
 
     def recover(self, h: Halted, rec: dict[str, Any]) -> None:
-        """After a protective stop the recipe continues on: back along the path, open; a viewpoint next."""
-        back = Motion("recover", retrace(h.motion, self.robot.joints()), 0.25, 0.0)
+        """After a protective stop the recipe continues on: back along the path the arm came by, open; a
+        viewpoint next. Briskly (the path is known free) and in a few tries, each from where the last one
+        stopped: a slow start leaves the fingers pressed into the heap long enough to stop the arm again."""
         self.phase = "recover"
-        r = self.robot.execute(back.waypoints, back.speed)
-        rec["motion_s"] = rec.get("motion_s", 0.0) + r.duration
-        if not r.completed:
-            raise Stop("the arm could not back out of a collision")
+        for _ in range(self.cfg.recover_tries):
+            r = self.robot.execute(retrace(h.motion, self.robot.joints()), self.cfg.recover_speed)
+            rec["motion_s"] = rec.get("motion_s", 0.0) + r.duration
+            if r.completed:
+                break
+        else:
+            raise Stop(f"the arm could not back out of a collision in {self.cfg.recover_tries} tries")
         self.gripper.open()
         self.here, self.pending = None, None
 

@@ -46,7 +46,7 @@ def config(masked: bool, minutes: float = 1.0, **over) -> LoopConfig:
     c = dict(masked=masked, minutes=minutes, grip_force=100.0, verify=Verification(1e-4, 1e-4, 0.1),
              on_fault={"collision": "stop", "planning_timeout": "continue", "camera": "continue"},
              max_faults_in_row=3, max_early_exits_in_row=5, window_s=30.0, start_tolerance=1e-6,
-             release_margin=0.01, disturb_radius=0.0)
+             release_margin=0.01, disturb_radius=0.0, recover_speed=1.0, recover_tries=3)
     c.update(over)
     return LoopConfig(**c)
 
@@ -73,11 +73,15 @@ class FakeTimer:
 
 
 class Robot:
-    def __init__(self, clock: Clock, collide_on: set[int] = frozenset(), interrupt_on: int | None = None) -> None:
+    def __init__(self, clock: Clock, collide_on: set[int] = frozenset(), interrupt_on: int | None = None,
+                 halt_on: set[int] = frozenset(), stuck: int = 0) -> None:
+        """`halt_on`: motions (by index) a protective stop halts halfway; the `stuck` motions after
+        such a stop halt at once (the fingers still pressed into the heap)."""
         self.clock, self.q = clock, HOME.copy()
         self.executed: list[tuple[float, float, str]] = []  # (start, duration, first waypoint's phase tag)
         self.waits: list[float] = []
         self.collide_on, self.interrupt_on = collide_on, interrupt_on
+        self.halt_on, self.stuck, self.pressed = halt_on, stuck, 0
 
     def joints(self):
         return self.q.copy()
@@ -98,11 +102,17 @@ class Robot:
             raise KeyboardInterrupt  # what Ctrl-C does to the main thread mid-motion
         W = np.vstack([self.q[None], np.asarray(waypoints, dtype=float)])
         d = timing.duration(W, VMAX, AMAX, speed)
+        halted = n in self.halt_on or self.pressed > 0
+        if halted:  # a protective stop: halfway along the first segment, or at once while still pressed
+            self.pressed = self.stuck if n in self.halt_on else self.pressed - 1
+            d = d / 2 if n in self.halt_on else 0.05
+            self.q = self.q + (0.5 * (W[1] - W[0]) if n in self.halt_on else 0.0)
+        else:
+            self.q = W[-1].copy()
         self.executed.append((self.clock.t, d, ""))
         self.clock.t += d
-        self.q = W[-1].copy()
         hits = [Collision(d / 2, "link4", "bin", 0.002)] if n in self.collide_on else []
-        return MotionResult(d, True, hits, self.q.copy())
+        return MotionResult(d, not halted, hits, self.q.copy())
 
 
 class Gripper:

@@ -118,6 +118,20 @@ def test_collision_fault_stop_or_continue(tmp_path):
     assert s["collisions"] == 1 and s["picks"] >= 5 and rec[-1]["reason"].startswith("time")
 
 
+def test_a_protective_stop_is_backed_out_of_in_a_few_tries_or_stops_the_run(tmp_path):
+    """Motion 2 (the first approach) halts halfway; the fingers stay pressed for `stuck` more motions.
+    Within recover_tries the arm backs out to where the approach began and picking goes on; beyond, the run stops."""
+    go = {"collision": "continue", "planning_timeout": "continue", "camera": "continue"}
+    s, rec, robot, _ = run(tmp_path / "out", True, 1.0, robot_kw={"halt_on": {2}, "stuck": 2}, on_fault=go)
+    first = attempts(rec)[0]
+    assert first["outcome"] == "collision" and "stopped the arm during approach" in first["reason"]
+    assert [d for _, d, _ in robot.executed[3:5]] == [0.05, 0.05]  # two tries stopped at once, the third came out
+    assert s["picks"] >= 5 and rec[-1]["reason"].startswith("time") and s["faults"] == {"collision": 1}
+    s, rec, robot, _ = run(tmp_path / "stuck", True, 1.0, robot_kw={"halt_on": {2}, "stuck": 3}, on_fault=go)
+    assert rec[-1]["reason"] == "the arm could not back out of a collision in 3 tries"
+    assert len(robot.executed) == 6 and s["picks"] == 0
+
+
 def test_camera_fault_is_logged_and_the_next_viewpoint_used(tmp_path):
     s, rec, _, _ = run(tmp_path, True, 1.0, camera_fail={3})
     f = [r for r in rec if r["kind"] == "fault"]

@@ -125,3 +125,23 @@ def test_pair_masks_follow_the_allowed_and_held_targets(cell):
             np.testing.assert_array_equal(np.asarray(v.data.activeCollisionPairs, bool), expect)
     w.hold(None)
     w.allow(None)
+
+
+def test_the_arm_keeps_the_static_clearance_but_a_held_part_still_rests(cell):
+    """Boxes grown by the recipe's clearance: a fingertip 1 mm above the floor touches it, 3 mm
+    above does not; a held part keeps only its own tolerance (it rests on the floor)."""
+    w, kin = cell.world, cell.kin
+    clearance = w.static_clearance
+    assert clearance == pytest.approx(0.002)
+    w.set_scene(cell.static)
+    w.set_opening(0.04)
+    tip = cell.gripper.tip  # the fingertips, along the approach axis from the TCP
+    down = np.diag([1.0, -1.0, -1.0])
+    for gap, hits in ((clearance - 0.001, True), (clearance + 0.001, False)):
+        T = cell.T_world_bin @ transform(down, (0.0, 0.0, tip + gap))
+        assert w.gripper_collides(T, ["static"]) == hits
+        assert w.gripper_static_batch(T[None], np.array([0.04]))[0] == hits
+        assert w.robot_collides(kin.ik(T, cell.home), ["static"]) == hits
+        assert {b for _, b in w.gripper_contacts(T, ["static"])} == ({"bin_floor"} if hits else set())
+    with pytest.raises(ConfigError, match="static_clearance"):
+        type(w)(kin, cell.gripper, static_clearance=-0.001)
