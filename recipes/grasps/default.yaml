@@ -8,10 +8,13 @@ samples: 3000            # N surface points; each casts one ray along its invert
 friction: 0.3            # Coulomb friction coefficient mu; friction-cone half-angle atan(mu)
 width_margin: 0.002      # m of stroke to spare at both ends (stroke_min + m <= width <= stroke_max - m)
 approach_angles: 12      # approach directions per closing axis, evenly over a full turn (random phase)
-depth_offset: -0.008     # m, TCP = contacts' midpoint + depth_offset * approach. Negative: a shallower grasp, the
-                         #   contacts 7 mm above the pads' lower edge (pads 30 mm tall), so the fingers reach 8 mm
-                         #   less deep between the neighbours of a part in a heap. Part B, simulated full bin:
-                         #   0.0 -> 79 % early exits (every top-ranked grasp collided), -0.008 -> 13 %
+depth_offset: [-0.008, -0.012]  # m, TCP = contacts' midpoint + depth_offset * approach; a list: each candidate at the
+                         #   first offset where the gripper clears the part (later ones only where earlier collide). Negative:
+                         #   shallower grasps, the contacts 7 (3) mm above the pads' lower edge (pads 30 mm tall), the
+                         #   fingers reaching less deep between a part's neighbours. Part B, simulated full bin, 10 min:
+                         #   0.0 -> 79 % early exits; -0.008 -> 9-36 % (51-58 % in the second 5 minutes as the bin
+                         #   empties) at 90-94 % success; -0.012 -> 1 % at 78 % (it adds grasps across the 5 mm flange
+                         #   rim, which sticks up from a part lying on its side)
 clearance: 0.002         # m per finger: the pre-grasp opening is width + 2 * clearance (at most the stroke)
 corridor: 0.03           # m of straight approach along +z swept by the open gripper, checked too
 max_exits: 3             # a ray may leave the part several times (bores, slots): each exit is a contact

@@ -27,8 +27,9 @@ grasp:
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
-  static_clearance: 0.002  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): a plan
-                           #   grazing the bin by 0.01 mm at the lift's start is a collision on the cell
+  static_clearance: 0.001  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): plans
+                           #   grazed the bin by 0.01 mm (the simulator's shapes are not the planner's); 2 mm cost early
+                           #   exits (grasps beside the walls). A real cell sets its bin calibration's uncertainty here
   diagnose: 32             # when every candidate tried collides: this many of them (0: none) are checked per collision
                            #   category, logged as the early exit's `blockers` (voxels, targets, static)
   max_stage2: 12           # candidates taken through stage 2 per plan before giving up (re-acquire)
@@ -38,7 +39,7 @@ grasp:
     xyz: [-0.05, -0.50, 0.05]  # over the sim cell's tray (recipes/cell/sim.yaml, place.center), 25 cm above its top
     rpy: [3.141592653589793, 0.0, 0.0]
 
-motion:                    # stage 2: joint waypoints the robot plays stopping at each (runtime/timing.py)
+motion:                    # stage 2: joint waypoints the robot plays blended, from rest to rest (runtime/timing.py)
   planner_checks: 2000     # collision checks per OMPL RRTConnect query (the budget: a seed gives one path)
   planner_time: 0.3        # s per query at most (a safety net on a very busy CPU)
   range: 1.0               # rad, RRTConnect's extension length

@@ -31,6 +31,7 @@ from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
 from pickalo.runtime.pose import PoseEstimator
+from pickalo.runtime.render import image_pixels, pixel_rays
 from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
 from pickalo.runtime.segmenter import Segmenter
 from pickalo.runtime.symmetric import centre
@@ -57,6 +58,25 @@ def stereo_rig(camera: Camera) -> StereoRig:
     return StereoRig(K_ir=K, baseline=float(camera.baseline), T_rgb_ir=np.eye(4), K_rgb=K, rgb_size=size)
 
 
+def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64, stride: int = 4) -> np.ndarray:
+    """Instance order for the pose estimator: the highest in the bin first (the median world height of each mask's
+    depth points, on every `stride`-th pixel). The top of the heap is what a gripper can reach; a detector's score
+    or a mask's size prefers large, flat-lying parts anywhere. Masks without depth come last."""
+    if not len(masks):
+        return np.zeros(0, dtype=int)
+    d = depth[::stride, ::stride].astype(np.float64)
+    h, w = d.shape
+    rays = pixel_rays(K, image_pixels(depth.shape[1], depth.shape[0], stride)).reshape(h, w, 3)
+    z = (rays @ T_world_cam[2, :3]) * d + T_world_cam[2, 3]  # world height of every sampled pixel
+    valid = d > 0
+    top = np.full(len(masks), -np.inf)
+    for i, m in enumerate(masks):
+        sel = m[::stride, ::stride] & valid
+        if sel.any():
+            top[i] = float(np.median(z[sel]))
+    return np.argsort(-top, kind="stable")
+
+
 class Perception:
     """Frame -> Scene for the planner, keeping the pose buffer between views."""
 
@@ -78,9 +98,9 @@ class Perception:
         info["depth_valid"] = float((depth > 0).mean())
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
-        masks = list(inst.masks[: self.max_instances])
-        t, info["segment_s"] = tick(), tick() - t
         K = self.rig.K_rgb
+        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[: self.max_instances]]
+        t, info["segment_s"] = tick(), tick() - t
         est = self.poses.estimate(frame.rgb, depth, K, masks)
         kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep]
         t, info["pose_s"] = tick(), tick() - t

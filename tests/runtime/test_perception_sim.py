@@ -71,3 +71,20 @@ def test_perceive_refuses_bad_arguments(tmp_path):
         perceive_main(["buffer=maybe"])
     with pytest.raises(InputError, match="not key=value"):
         perceive_main(["bundle"])
+
+
+def test_the_pose_estimator_gets_the_highest_instances_first():
+    """A camera 1 m up looking straight down: masks over depth 0.5, 0.7 and 0.6 m are parts 0.5, 0.3 and
+    0.4 m high; a mask with no depth goes last; the order is by height, not by the detector's."""
+    from pickalo.runtime.pick.pipeline import highest_first
+
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_world_cam[2, 3] = 1.0
+    depth = np.zeros((60, 80), np.float32)
+    masks = np.zeros((4, 60, 80), bool)
+    for i, (cols, d) in enumerate(((slice(0, 20), 0.5), (slice(20, 40), 0.7), (slice(40, 60), 0.6), (slice(60, 80), 0.0))):
+        masks[i, :, cols] = True
+        depth[:, cols] = d
+    assert highest_first(masks, depth, K, T_world_cam).tolist() == [0, 2, 1, 3]
+    assert highest_first(masks[:0], depth, K, T_world_cam).tolist() == []

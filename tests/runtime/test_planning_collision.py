@@ -127,17 +127,17 @@ def test_pair_masks_follow_the_allowed_and_held_targets(cell):
     w.allow(None)
 
 
-def test_the_arm_keeps_the_static_clearance_but_a_held_part_still_rests(cell):
-    """Boxes grown by the recipe's clearance: a fingertip 1 mm above the floor touches it, 3 mm
-    above does not; a held part keeps only its own tolerance (it rests on the floor)."""
+def test_the_arm_and_gripper_keep_the_static_clearance(cell):
+    """Boxes grown by the recipe's clearance: a fingertip half the clearance above the floor touches it, 1.5 times
+    above does not, for every query (a held part keeps only its own tolerance: test_planning_stages rests one on the floor)."""
     w, kin = cell.world, cell.kin
     clearance = w.static_clearance
-    assert clearance == pytest.approx(0.002)
+    assert clearance == pytest.approx(0.001)
     w.set_scene(cell.static)
     w.set_opening(0.04)
     tip = cell.gripper.tip  # the fingertips, along the approach axis from the TCP
     down = np.diag([1.0, -1.0, -1.0])
-    for gap, hits in ((clearance - 0.001, True), (clearance + 0.001, False)):
+    for gap, hits in ((clearance / 2, True), (1.5 * clearance, False)):
         T = cell.T_world_bin @ transform(down, (0.0, 0.0, tip + gap))
         assert w.gripper_collides(T, ["static"]) == hits
         assert w.gripper_static_batch(T[None], np.array([0.04]))[0] == hits

@@ -19,7 +19,7 @@ from pickalo.runtime.grasps import GraspDB, instantiate
 from pickalo.runtime.gripper import FLIP, Gripper
 from pickalo.runtime.symmetry import ContinuousAxis, SymmetryGroup
 from pickalo.tooling.grasps import curation
-from pickalo.tooling.grasps.generate import generate_grasps
+from pickalo.tooling.grasps.generate import collision_free, generate_grasps
 
 CFG = compose("object", ["grasps.samples=800"])
 GRIPPER = Gripper.from_recipe(CFG.gripper)
@@ -82,8 +82,9 @@ def test_cube_every_grasp_is_30mm_on_opposite_faces(cube_db):
     assert len(cube_db) > 20
     for i in range(len(cube_db)):
         assert_cube_grasp(cube_db.T_obj_tcp[i], cube_db.contacts[i], cube_db.normals[i], cube_db.width[i])
-    # TCP at the contacts' midpoint moved by the recipe's depth offset along the approach; descending scores in [0, 1]
-    d = float(CFG.grasps.depth_offset)
+    # TCP at the contacts' midpoint moved by the recipe's first depth offset along the approach (a cube's faces leave
+    # the fingers room at every offset); descending scores in [0, 1]
+    d = float(CFG.grasps.depth_offset[0])
     assert np.allclose(cube_db.T_obj_tcp[:, :3, 3], cube_db.contacts.mean(axis=1) + d * cube_db.approach, atol=1e-9)
     assert np.all(np.diff(cube_db.score) <= 0) and 0 <= cube_db.score.min() and cube_db.score.max() <= 1
     # The gripper comes from outside: the approach points from the TCP toward the centre side.
@@ -96,6 +97,41 @@ def test_depth_offset_moves_the_tcp_along_the_approach(cube):
     for d in (0.0, 0.004):
         db = generate(cube, cfg=compose("object", ["grasps.samples=300", f"grasps.depth_offset={d}"]))
         assert np.allclose(db.T_obj_tcp[:, :3, 3], db.contacts.mean(axis=1) + d * db.approach, atol=1e-9)
+
+
+def test_a_later_depth_offset_adds_only_grasps_the_earlier_ones_cannot_make():
+    """Part B's shape: a 24 mm body with a 36 x 5 mm flange. Across the flange's thickness the fingers fit only
+    shallow (deeper, they meet the body): at -8 mm no 5 mm grasp exists, with [-8, -12] mm they do, all at -12 mm,
+    and every other grasp keeps its -8 mm depth."""
+    body = trimesh.creation.cylinder(radius=0.012, height=0.040, sections=64)
+    flange = trimesh.creation.cylinder(radius=0.018, height=0.005, sections=64)
+    flange.apply_translation((0, 0, 0.0175))
+    part = trimesh.Trimesh(*_union(body, flange))
+
+    def depths(db):
+        return np.einsum("ki,ki->k", db.T_obj_tcp[:, :3, 3] - db.contacts.mean(axis=1), db.approach)
+
+    one = generate(part, cfg=compose("object", ["grasps.samples=1500", "grasps.depth_offset=-0.008"]))
+    two = generate(part, cfg=compose("object", ["grasps.samples=1500", "grasps.depth_offset=[-0.008,-0.012]"]))
+    rim = np.abs(two.width - 0.005) < 0.5e-3
+    assert not np.any(np.abs(one.width - 0.005) < 0.5e-3) and rim.sum() >= 1
+    np.testing.assert_allclose(depths(one), -0.008, atol=1e-9)
+    d = depths(two)
+    assert np.all(np.isclose(d, -0.008) | np.isclose(d, -0.012)) and np.allclose(d[rim], -0.012)
+    shallow = np.isclose(d, -0.012)
+    assert shallow.sum() < 0.2 * len(d)  # most keep the deeper grasp
+    deeper = two.T_obj_tcp[shallow].copy()
+    deeper[:, :3, 3] += 0.004 * deeper[:, :3, 2]  # each shallow grasp's -8 mm copy collides with the part
+    opening = np.minimum(two.width[shallow] + 2 * float(CFG.grasps.clearance), GRIPPER.stroke_max)
+    assert not collision_free(deeper, opening, GRIPPER, float(CFG.grasps.corridor), part).any()
+
+
+def _union(a: trimesh.Trimesh, b: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and faces of the exact boolean union (manifold3d)."""
+    m = [manifold3d.Manifold(manifold3d.Mesh(vert_properties=x.vertices.astype(np.float32), tri_verts=x.faces.astype(np.uint32)))
+         for x in (a, b)]
+    out = (m[0] + m[1]).to_mesh()
+    return np.asarray(out.vert_properties, dtype=np.float64)[:, :3], np.asarray(out.tri_verts, dtype=np.int64)
 
 
 def test_cylinder_widths_are_its_diameter():

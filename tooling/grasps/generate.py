@@ -314,11 +314,18 @@ def generate_grasps(mesh: trimesh.Trimesh, group: SymmetryGroup, gripper: Grippe
         seen = (f"antipodal widths found {wa.min() * 1e3:.1f}-{wa.max() * 1e3:.1f} mm" if len(wa)
                 else f"every antipodal pair is wider than {gripper.stroke_max * 1e3:g} mm")
         raise StageError(f"no antipodal contact pair fits the {stroke}: {seen}; the part cannot be grasped by this gripper")
-    T, pair = candidate_frames(pairs, int(c["approach_angles"]), float(c["depth_offset"]), centre, rng)
+    # One set of approach directions, at each depth offset in turn (a list): a later offset's copy of a candidate is
+    # kept only where every earlier one collides with the part (a flange rim too low for deeper fingers).
+    depths = [float(d) for d in (c["depth_offset"] if isinstance(c["depth_offset"], list) else [c["depth_offset"]])]
+    T0, pair0 = candidate_frames(pairs, int(c["approach_angles"]), 0.0, centre, rng)
+    T, pair = np.concatenate([T0] * len(depths)), np.tile(pair0, len(depths))
+    T[:, :3, 3] += np.repeat(depths, len(T0))[:, None] * T[:, :3, 2]
     width = pairs["width"][pair]
     opening = np.minimum(width + 2 * float(c["clearance"]), gripper.stroke_max)
     free = collision_free(T, opening, gripper, float(c["corridor"]), mesh,
                           lambda it: track(it, len(T), "collision check"))
+    tried = free.reshape(len(depths), -1)
+    free = (tried & (np.cumsum(tried, axis=0) == 1)).ravel()  # the first free depth of each candidate
     stats.update(candidates=int(len(T)), collision_free=int(free.sum()))
     if not free.any():
         raise StageError(f"all {len(T)} grasp candidates collide with gripper {gripper.name} ({stroke}); "
