@@ -15,7 +15,8 @@ depth_offset: [-0.008, -0.012]  # m, TCP = contacts' midpoint + depth_offset * a
                          #   0.0 -> 79 % early exits; -0.008 -> 9-36 % (51-58 % in the second 5 minutes as the bin
                          #   empties) at 90-94 % success; -0.012 -> 1 % at 78 % (it adds grasps across the 5 mm flange
                          #   rim, which sticks up from a part lying on its side)
-clearance: 0.002         # m per finger: the pre-grasp opening is width + 2 * clearance (at most the stroke)
+clearance: 0.004         # m per finger: the pre-grasp opening is width + 2 * clearance (at most the stroke); the same
+                         #   as the planner's (recipes/planning grasp.clearance), which opens the fingers that wide
 corridor: 0.03           # m of straight approach along +z swept by the open gripper, checked too
 max_exits: 3             # a ray may leave the part several times (bores, slots): each exit is a contact
 ray_offset: 1.0e-6       # m, rays start this far inside the surface (and restart past each crossing)
