@@ -9,7 +9,10 @@ Open-loop execution gets one cheap, proprioceptive check per phase:
   closing: the part slipped or fell out. The speed is the closing speed averaged over
   `slip_window` seconds (the encoder's width change over that time): a contact solver's
   (or a real encoder's) single-sample jitter, back and forth while the arm accelerates, is
-  not the sustained closing of fingers that lost their part. The position check is repeated
+  not the sustained closing of fingers that lost their part; nor is closing back that
+  leaves them wider than where they gripped (a part turning in the pads pushes them apart,
+  by up to 6 mm for part B held by its 5 mm flange rim, and they follow it back: in the
+  simulated bin 12 of 14 such "slips" delivered their part). The position check is repeated
   at the end of each carried motion: fingers closed to `empty_width` hold nothing any more.
 
 Both read only `Gripper.width()` and `Gripper.trace()`: the same on the real gripper.
@@ -51,18 +54,20 @@ class Verification:
     def while_carrying(self, trace: NDArray[np.float64]) -> tuple[str | None, float]:
         """('slip' or None, the largest closing speed) over an encoder trace of (t, width, velocity) rows."""
         T = np.asarray(trace, dtype=np.float64).reshape(-1, 3)
-        v = closing_speed(T[:, 0], T[:, 1], self.slip_window)
+        v, width = closing_speed(T[:, 0], T[:, 1], self.slip_window)
+        v = v[width < T[0, 1] - self.empty_width] if len(T) else v  # closing past where the fingers gripped
         vmax = float(v.max()) if len(v) else 0.0
         lost = len(T) > 0 and T[-1, 1] < self.empty_width
         return ("slip" if vmax > self.slip_speed or lost else None), vmax
 
 
-def closing_speed(t: NDArray[np.float64], width: NDArray[np.float64], window: float) -> NDArray[np.float64]:
-    """The fingers' closing speed averaged over each `window` s of the trace (the whole trace if shorter)."""
+def closing_speed(t: NDArray[np.float64], width: NDArray[np.float64], window: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The fingers' closing speed averaged over each `window` s of the trace (the whole trace if shorter), and the
+    width at the end of each such window."""
     if len(t) < 2 or t[-1] <= t[0]:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0)
     if t[-1] - t[0] < window:
-        return np.array([(width[0] - width[-1]) / (t[-1] - t[0])])
+        return np.array([(width[0] - width[-1]) / (t[-1] - t[0])]), width[-1:]
     j = np.searchsorted(t, t - window + 1e-9, side="right") - 1  # the last sample at least `window` back
     ok = j >= 0
-    return (width[j[ok]] - width[ok]) / (t[ok] - t[j[ok]])
+    return (width[j[ok]] - width[ok]) / (t[ok] - t[j[ok]]), width[ok]

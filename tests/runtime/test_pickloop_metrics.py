@@ -98,6 +98,14 @@ def test_encoder_checks_at_the_papers_epsilon():
     creep = np.column_stack([t, 0.024 - 5e-4 * np.clip(t - 0.5, 0, None), np.zeros_like(t)])
     slip, vmax = v.while_carrying(creep)
     assert slip == "slip" and vmax == pytest.approx(5e-4, rel=1e-6)
+    # A part turning in the pads pushes them 6 mm apart and they follow it back fast, but not past where they
+    # gripped: held, no slip (the same closing 0.1 mm further is one).
+    bump = 0.006 * np.clip(np.sin(np.pi * np.clip((t - 0.3) / 0.2, 0, 1)), 0, None)
+    pushed = np.column_stack([t, 0.005 + bump, np.zeros_like(t)])
+    assert v.while_carrying(pushed) == (None, 0.0)
+    past = pushed.copy()
+    past[t > 0.5, 1] -= 2e-4
+    assert v.while_carrying(past)[0] == "slip"
     # Fingers that end a carry closed hold nothing, however slowly they got there.
     shut = np.column_stack([t, np.clip(0.024 - 0.03 * t, 0.0, None), np.zeros_like(t)])
     assert Verification(1e-4, 1.0, 0.1).while_carrying(shut)[0] == "slip"
