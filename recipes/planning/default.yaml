@@ -26,7 +26,7 @@ grasp:
   clearance: 0.004         # m per finger: the gripper opens to width + 2 * clearance (at most its stroke). The simulated
                            #   part is its convex pieces, up to 3.4 mm (p90 1.6 mm) outside the mesh, plus Bullet's 1 mm
                            #   margin: at 2 mm the fingers pushed the part on the way down (part B, 10 min: success 77 ->
-                           #   88 %, grasps across the 5 mm flange rim 61 -> 80 %; the feasible grasps fell 6 %)
+                           #   85 %, grasps across the 5 mm flange rim 61 -> 77 %; the feasible grasps fell 6 %)
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
