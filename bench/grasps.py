@@ -19,7 +19,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 
-from pickalo.runtime.config import compose  # noqa: E402
+from pickalo.runtime.config import compose, to_plain  # noqa: E402
 from pickalo.runtime.gripper import Gripper  # noqa: E402
 from pickalo.runtime.symmetry import SymmetryGroup  # noqa: E402
 from pickalo.tooling.grasps import generate as G  # noqa: E402
@@ -42,7 +42,7 @@ def main() -> None:
     t0 = time.perf_counter()
     pairs, stats = G.antipodal_pairs(mesh, 3000, float(cfg.friction), lambda w: gripper.fits(w, margin),
                                      gripper.stroke_max, int(cfg.max_exits), float(cfg.ray_offset), 0)
-    T, pair = G.candidate_frames(pairs, int(cfg.approach_angles), float(cfg.depth_offset), mesh.center_mass, rng)
+    T, pair = G.candidate_frames(pairs, int(cfg.approach_angles), G.depth_offsets(to_plain(cfg)), mesh.center_mass, rng)
     T, pair = T[:TARGET], pair[:TARGET]
     t_gen = time.perf_counter() - t0
     width = pairs["width"][pair]

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -101,8 +101,10 @@ def antipodal_pairs(mesh: trimesh.Trimesh, n: int, mu: float, ok_width: Callable
     return pairs, stats
 
 
-def candidate_frames(pairs: dict[str, F64], n_angles: int, depth: float, centre: F64, rng: np.random.Generator) -> tuple[F64, np.ndarray]:
-    """TCP poses (M, 4, 4) about each pair's closing axis and the pair index of each."""
+def candidate_frames(pairs: dict[str, F64], n_angles: int, depths: Sequence[float], centre: F64,
+                     rng: np.random.Generator) -> tuple[F64, np.ndarray]:
+    """TCP poses (M, 4, 4) about each pair's closing axis and the pair index of each: one set of approach
+    directions, repeated at each depth offset in turn (the TCP at the contacts' midpoint + depth * approach)."""
     x = pairs["axis"]
     k = len(x)
     u, v = perpendicular_basis(x)
@@ -116,8 +118,16 @@ def candidate_frames(pairs: dict[str, F64], n_angles: int, depth: float, centre:
     xs = x[pair]
     T = np.tile(np.eye(4), (len(pair), 1, 1))
     T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = xs, np.cross(z, xs), z
-    T[:, :3, 3] = mid[pair] + depth * z
+    T[:, :3, 3] = mid[pair]
+    T, pair = np.concatenate([T] * len(depths)), np.tile(pair, len(depths))
+    T[:, :3, 3] += np.repeat(np.asarray(depths, dtype=np.float64), len(T) // len(depths))[:, None] * T[:, :3, 2]
     return T, pair
+
+
+def depth_offsets(cfg: dict[str, Any]) -> list[float]:
+    """The recipe's `depth_offset`: one offset or a list of them, in the order they are tried."""
+    d = cfg["depth_offset"]
+    return [float(x) for x in (d if isinstance(d, (list, tuple)) else [d])]
 
 
 def collision_free(T: F64, opening: F64, gripper: Gripper, corridor: float, mesh: trimesh.Trimesh,
@@ -314,18 +324,16 @@ def generate_grasps(mesh: trimesh.Trimesh, group: SymmetryGroup, gripper: Grippe
         seen = (f"antipodal widths found {wa.min() * 1e3:.1f}-{wa.max() * 1e3:.1f} mm" if len(wa)
                 else f"every antipodal pair is wider than {gripper.stroke_max * 1e3:g} mm")
         raise StageError(f"no antipodal contact pair fits the {stroke}: {seen}; the part cannot be grasped by this gripper")
-    # One set of approach directions, at each depth offset in turn (a list): a later offset's copy of a candidate is
-    # kept only where every earlier one collides with the part (a flange rim too low for deeper fingers).
-    depths = [float(d) for d in (c["depth_offset"] if isinstance(c["depth_offset"], list) else [c["depth_offset"]])]
-    T0, pair0 = candidate_frames(pairs, int(c["approach_angles"]), 0.0, centre, rng)
-    T, pair = np.concatenate([T0] * len(depths)), np.tile(pair0, len(depths))
-    T[:, :3, 3] += np.repeat(depths, len(T0))[:, None] * T[:, :3, 2]
+    depths = depth_offsets(c)
+    T, pair = candidate_frames(pairs, int(c["approach_angles"]), depths, centre, rng)
     width = pairs["width"][pair]
     opening = np.minimum(width + 2 * float(c["clearance"]), gripper.stroke_max)
     free = collision_free(T, opening, gripper, float(c["corridor"]), mesh,
                           lambda it: track(it, len(T), "collision check"))
+    # A later offset's copy of a candidate is kept only where every earlier one collides with the part (a flange
+    # rim too low for deeper fingers).
     tried = free.reshape(len(depths), -1)
-    free = (tried & (np.cumsum(tried, axis=0) == 1)).ravel()  # the first free depth of each candidate
+    free = (tried & (np.cumsum(tried, axis=0) == 1)).ravel()
     stats.update(candidates=int(len(T)), collision_free=int(free.sum()))
     if not free.any():
         raise StageError(f"all {len(T)} grasp candidates collide with gripper {gripper.name} ({stroke}); "
