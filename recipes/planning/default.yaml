@@ -31,8 +31,9 @@ grasp:
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
   static_clearance: 0.001  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): plans
-                           #   grazed the bin by 0.01 mm (the simulator's shapes are not the planner's); 2 mm cost early
-                           #   exits (grasps beside the walls). A real cell sets its bin calibration's uncertainty here
+                           #   grazed the bin by 0.01 mm (the simulator's shapes are not the planner's); 2 mm may cost
+                           #   early exits (mixed evidence), 1 mm covers the grazes. A real cell sets its bin
+                           #   calibration's uncertainty here
   diagnose: 32             # when every candidate tried collides: this many of them (0: none) are checked per collision
                            #   category, logged as the early exit's `blockers` (voxels, targets, static)
   max_stage2: 12           # candidates taken through stage 2 per plan before giving up (re-acquire)
