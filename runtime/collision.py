@@ -275,7 +275,7 @@ class CollisionWorld:
         self._arm = _Body(kin.model, geom, kinds)
         self._arm.self_pairs = self._self_pairs(geom, home)
         self.static_clearance = float(static_clearance)
-        self._arm.held_tolerance = float(held_tolerance)
+        self._arm.held_tolerance, self._arm.static_clearance = float(held_tolerance), self.static_clearance
 
         # The free gripper: a free-flyer joint at the TCP carrying the pieces and the corridor.
         free = pin.Model()
@@ -289,8 +289,6 @@ class CollisionWorld:
             fkinds.append(CORRIDOR if p.name.startswith("corridor") else FINGER if p.side else BODY)
             self._free_pieces.append((gid, p))
         self._free = _Body(free, fgeom, fkinds)
-        for body in self.bodies:
-            body.static_clearance = self.static_clearance
         self._static_key: tuple | None = None
         self._capacity = 0  # target slots in the views
         self._voxels = None

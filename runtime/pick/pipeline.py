@@ -30,8 +30,8 @@ from pickalo.runtime.geometry import F64
 from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
-from pickalo.runtime.pose import PoseEstimator
-from pickalo.runtime.render import image_pixels, pixel_rays
+from pickalo.runtime.pose import PoseEstimator, backproject
+from pickalo.runtime.render import image_pixels
 from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
 from pickalo.runtime.segmenter import Segmenter
 from pickalo.runtime.symmetric import centre
@@ -64,14 +64,12 @@ def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64
     or a mask's size prefers large, flat-lying parts anywhere. Masks without depth come last."""
     if not len(masks):
         return np.zeros(0, dtype=int)
-    d = depth[::stride, ::stride].astype(np.float64)
-    h, w = d.shape
-    rays = pixel_rays(K, image_pixels(depth.shape[1], depth.shape[0], stride)).reshape(h, w, 3)
-    z = (rays @ T_world_cam[2, :3]) * d + T_world_cam[2, 3]  # world height of every sampled pixel
-    valid = d > 0
+    u, v = image_pixels(depth.shape[1], depth.shape[0], stride).T
+    z = backproject(depth, K, v, u) @ T_world_cam[2, :3] + T_world_cam[2, 3]  # world height of every sampled pixel
+    valid = depth[v, u] > 0
     top = np.full(len(masks), -np.inf)
     for i, m in enumerate(masks):
-        sel = m[::stride, ::stride] & valid
+        sel = m[v, u] & valid
         if sel.any():
             top[i] = float(np.median(z[sel]))
     return np.argsort(-top, kind="stable")

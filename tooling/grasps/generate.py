@@ -116,12 +116,10 @@ def candidate_frames(pairs: dict[str, F64], n_angles: int, depths: Sequence[floa
     pair, ang = np.nonzero(outward_ok)
     z = z[pair, ang]
     xs = x[pair]
-    T = np.tile(np.eye(4), (len(pair), 1, 1))
-    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = xs, np.cross(z, xs), z
-    T[:, :3, 3] = mid[pair]
-    T, pair = np.concatenate([T] * len(depths)), np.tile(pair, len(depths))
-    T[:, :3, 3] += np.repeat(np.asarray(depths, dtype=np.float64), len(T) // len(depths))[:, None] * T[:, :3, 2]
-    return T, pair
+    T = np.tile(np.eye(4), (len(depths), len(pair), 1, 1))
+    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2] = xs, np.cross(z, xs), z
+    T[..., :3, 3] = mid[pair] + np.asarray(depths, dtype=np.float64)[:, None, None] * z
+    return T.reshape(-1, 4, 4), np.tile(pair, len(depths))
 
 
 def depth_offsets(cfg: dict[str, Any]) -> list[float]:
