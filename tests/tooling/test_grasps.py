@@ -126,6 +126,12 @@ def test_a_later_depth_offset_adds_only_grasps_the_earlier_ones_cannot_make():
     assert not collision_free(deeper, opening, GRIPPER, float(CFG.grasps.corridor), part).any()
 
 
+@pytest.mark.parametrize("bad", ["[]", "[-0.008,deep]", "deep"])
+def test_a_depth_offset_that_is_not_distances_is_refused(cube, bad):
+    with pytest.raises(ConfigError, match="depth_offset"):
+        generate(cube, cfg=compose("object", ["grasps.samples=100", f"grasps.depth_offset={bad}"]))
+
+
 def _union(a: trimesh.Trimesh, b: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and faces of the exact boolean union (manifold3d)."""
     m = [manifold3d.Manifold(manifold3d.Mesh(vert_properties=x.vertices.astype(np.float32), tri_verts=x.faces.astype(np.uint32)))

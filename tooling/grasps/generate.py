@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 
 from pickalo.runtime.config import to_plain
-from pickalo.runtime.errors import StageError
+from pickalo.runtime.errors import ConfigError, StageError
 from pickalo.runtime.geometry import F64
 from pickalo.runtime.grasps import GraspDB
 from pickalo.runtime.gripper import FLIP, Gripper, coal_mesh, coal_transform
@@ -125,7 +125,13 @@ def candidate_frames(pairs: dict[str, F64], n_angles: int, depths: Sequence[floa
 def depth_offsets(cfg: dict[str, Any]) -> list[float]:
     """The recipe's `depth_offset`: one offset or a list of them, in the order they are tried."""
     d = cfg["depth_offset"]
-    return [float(x) for x in (d if isinstance(d, (list, tuple)) else [d])]
+    try:
+        out = [float(x) for x in (d if isinstance(d, (list, tuple)) else [d])]
+    except (TypeError, ValueError):
+        out = []
+    if not out:
+        raise ConfigError(f"grasps.depth_offset={d!r}: a distance in metres or a non-empty list of them, e.g. [-0.008, -0.012]")
+    return out
 
 
 def collision_free(T: F64, opening: F64, gripper: Gripper, corridor: float, mesh: trimesh.Trimesh,
