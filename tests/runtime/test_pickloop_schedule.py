@@ -229,3 +229,14 @@ def test_a_plan_for_a_neighbour_of_the_picked_part_is_made_again(tmp_path):
     assert len(replans) >= 3 and "from the part just picked" in replans[0]["reason"]
     assert all(not r["overlapped"] for r in attempts(rec))  # every pick planned from a frame taken after the last one
     assert sum(robot.waits) == pytest.approx(cost * len(attempts(rec)), abs=1e-9)
+
+
+@pytest.mark.parametrize("bad", ["faults.recover_speed=0", "faults.recover_speed=1.5", "faults.recover_tries=0"])
+def test_out_of_range_recovery_settings_are_refused(bad):
+    from pickalo.runtime.config import compose
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.pick.loop import LoopConfig
+
+    assert LoopConfig.from_recipe(compose("run")).recover_tries == 3
+    with pytest.raises(ConfigError, match="recover_speed"):
+        LoopConfig.from_recipe(compose("run", [bad]))
