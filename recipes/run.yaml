@@ -26,9 +26,9 @@ compute_clock: wall      # a job's compute as the robot waits for it: wall | thr
 
 grip_force: 100.0        # N, closing force (the gripper recipe's range clamps it)
 release_margin: 0.01     # m: to release, the fingers open this much wider than the part
-disturb_radius: ${perception.buffer.disturbed_radius}  # m (one number with the buffer's): masked time: a plan made
-                         #   during the last pick whose target lies this close to the part just picked is dropped
-                         #   and made again from a fresh frame (it may have moved)
+disturb_radius: ${perception.buffer.disturbed_radius}  # m (one number with the buffer's): masked time: the pick under
+                         #   way may move the parts this close (centroids) to its own, so the worker does not offer them
+                         #   as targets meanwhile, and a plan that still aims at one is made again from a fresh frame
 start_tolerance: 0.01    # rad: a plan must start this close to the robot's joints
 window_minutes: 5        # metrics window (paper: 5 minutes)
 
@@ -41,11 +41,12 @@ verify:                  # gripper checks from its encoders (paper: epsilon = 0.
   slip_window: 0.1       # s: ... on average over this long (single-sample encoder jitter is not a slip)
 
 perceive:                # per view, in the masked-time worker
-  max_instances: 60      # masks (best detector scores first) sent to the pose estimator; fewer give too few
+  max_instances: 60      # masks (the highest parts first) sent to the pose estimator; fewer give too few
                          #   validated targets in a full bin (each must be seen in two views in a row): with 30,
                          #   about 25 targets, and every grasp in their top 18% often collides (early exits ~20%).
                          #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s)
-  busy_distance: 0.02    # m: targets this close (centroids) to the part being picked meanwhile are skipped
+  max_instances_idle: 20 # ... for a frame the robot stands still for (the start, after a failed grasp, an early exit or
+                         #   a replan: nothing to overlap): the highest parts, most of them tracked already, sooner
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop

@@ -11,7 +11,8 @@ paper (Grasp Ranking Strategy):
     S_conf   = the pose buffer's confidence in [0, 1]
     S_height = (h - h_min) / (h_max - h_min)  h: the part centroid's height, over the validated poses
 
-Only the best `top_fraction` of the ranked list is tried, best first. Stage 1 (static pose
+Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
+the cut's shallow grasps, a later grasps.depth_offset, after all its deeper ones). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
 corridor against the static cell; screened in batches), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
@@ -59,21 +60,29 @@ class Candidates:
     width: F64  # (M,) m
     row: np.ndarray  # (M,) database row
     ids: np.ndarray  # (M,) database grasp id
+    depth: F64  # (M,) m, the grasp's depth offset (GraspDB.depth)
 
     @classmethod
-    def build(cls, T_obj_tcp: F64, width: F64, ids: np.ndarray, group: SymmetryGroup, step_rad: float) -> Candidates:
-        """Every grasp equivalent to the database's under `group` (continuous axes every step_rad), both flips."""
+    def build(cls, T_obj_tcp: F64, width: F64, ids: np.ndarray, depth: F64, group: SymmetryGroup,
+              step_rad: float) -> Candidates:
+        """Every grasp equivalent to the database's under `group` (continuous axes every step_rad), both flips;
+        `width`, `ids` and `depth` per database row."""
         T, row = instantiate(np.asarray(T_obj_tcp, dtype=np.float64).reshape(-1, 4, 4), group, step_rad)
         T, row = np.concatenate([T, T @ FLIP]), np.concatenate([row, row])
         # A flip can equal a symmetry (a top grasp on an axis): keep each pose once, first seen.
         _, first = np.unique(np.round(T[:, :3, :].reshape(len(T), -1), 6), axis=0, return_index=True)
         keep = np.sort(first)
-        return cls(T[keep], np.asarray(width, dtype=np.float64)[row[keep]], row[keep], np.asarray(ids)[row[keep]])
+        r = row[keep]
+        return cls(T[keep], np.asarray(width, dtype=np.float64)[r], r, np.asarray(ids)[r], np.asarray(depth, dtype=np.float64)[r])
 
     @classmethod
     def from_bundle(cls, bundle: Any, step_rad: float) -> Candidates:
         db = bundle.grasps
-        return cls.build(db.T_obj_tcp, db.width, db.ids, bundle.symmetry, step_rad)
+        return cls.build(db.T_obj_tcp, db.width, db.ids, db.depth, bundle.symmetry, step_rad)
+
+    def shallow(self, tolerance: float = 1e-4) -> np.ndarray:
+        """(M,) bool: grasps shallower than the deepest (a later grasps.depth_offset: less pad on the part)."""
+        return self.depth < self.depth.max(initial=-np.inf) - tolerance
 
     def __len__(self) -> int:
         return len(self.row)
@@ -171,25 +180,32 @@ def utility(terms: dict[str, F64], w: Weights) -> F64:
     return w.align * terms["align"] + w.yaw * terms["yaw"] + per_pose
 
 
-def ranked_chunks(scores: F64, fraction: float, chunk: int = 64) -> Iterator[np.ndarray]:
+def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None) -> Iterator[np.ndarray]:
     """Flat indices of the best ceil(fraction * N) scores, best first (ties: lower index
-    first), `chunk` at a time: the list is only sorted as far as it is read."""
+    first), `chunk` at a time: the list is only sorted as far as it is read. `last` (flat
+    bool, like scores): those of the cut come after all the others, best first among them."""
     s = np.asarray(scores, dtype=np.float64).ravel()
     k = min(len(s), int(math.ceil(fraction * len(s) - 1e-9)))
     if k <= 0:
         return
-    rest = np.argpartition(-s, k - 1)[:k] if k < len(s) else np.arange(len(s))
-    while len(rest):
-        c = min(chunk, len(rest))
-        pick = np.argpartition(-s[rest], c - 1)[:c] if c < len(rest) else np.arange(len(rest))
-        idx = rest[pick]
-        yield idx[np.lexsort((idx, -s[idx]))]
-        rest = np.delete(rest, pick)
+    cut = np.argpartition(-s, k - 1)[:k] if k < len(s) else np.arange(len(s))
+    if last is not None:
+        late = np.asarray(last, dtype=bool).ravel()[cut]
+        groups = (cut[~late], cut[late])
+    else:
+        groups = (cut,)
+    for rest in groups:
+        while len(rest):
+            c = min(chunk, len(rest))
+            pick = np.argpartition(-s[rest], c - 1)[:c] if c < len(rest) else np.arange(len(rest))
+            idx = rest[pick]
+            yield idx[np.lexsort((idx, -s[idx]))]
+            rest = np.delete(rest, pick)
 
 
-def ranked(scores: F64, fraction: float, chunk: int = 64) -> Iterator[int]:
+def ranked(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None) -> Iterator[int]:
     """The same indices one by one."""
-    for c in ranked_chunks(scores, fraction, chunk):
+    for c in ranked_chunks(scores, fraction, chunk, last):
         yield from c.tolist()
 
 
@@ -205,6 +221,7 @@ class GraspPlanner:
             self.weights = Weights(**{k: float(c["ranking"]["weights"][k]) for k in TERMS})
             self.top_fraction = float(c["ranking"]["top_fraction"])
             self.chunk = int(c["ranking"]["chunk"])
+            shallow_last = c["ranking"]["shallow_last"]
             self.pre_grasp = float(c["grasp"]["pre_grasp"])
             self.clearance = float(c["grasp"]["clearance"])
             self.lift = float(c["grasp"]["lift"])
@@ -220,10 +237,13 @@ class GraspPlanner:
             raise ConfigError(f"grasp.diagnose must be >= 0 (0: no diagnosis), got {self.diagnose}")
         if not 0 < self.top_fraction <= 1:
             raise ConfigError(f"ranking.top_fraction must be in (0, 1], got {self.top_fraction}")
+        if not isinstance(shallow_last, bool):
+            raise ConfigError(f"ranking.shallow_last must be true or false, got {shallow_last!r}")
         if not self.relaxed <= ALL:
             raise ConfigError(f"motion.relaxed lists unknown categories {sorted(self.relaxed - ALL)}; known: {CATEGORIES}")
         self.kin, self.world, self.gripper, self.candidates = kin, world, gripper, candidates
         self.openings = np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max)  # during the approach
+        self.late = candidates.shallow() if shallow_last else None  # (M,) tried after the rest of the cut
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)
@@ -268,7 +288,7 @@ class GraspPlanner:
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
         scores = self.rank(targets)
-        chunks = ranked_chunks(scores, self.top_fraction, self.chunk)
+        chunks = ranked_chunks(scores, self.top_fraction, self.chunk, self.last(scores))
         stats.candidates = scores.size
         stats.cut = min(scores.size, int(math.ceil(self.top_fraction * scores.size - 1e-9)))
         stats.t_rank = time.perf_counter() - t0
@@ -315,7 +335,7 @@ class GraspPlanner:
     def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
         """Which collision categories block an even sample of the `tried` best candidates (after the planning time
         is taken: it is not in planning_ms, only in the job's compute)."""
-        best = np.concatenate(list(ranked_chunks(scores, self.top_fraction, self.chunk)))[: stats.tried]
+        best = np.concatenate(list(ranked_chunks(scores, self.top_fraction, self.chunk, self.last(scores))))[: stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)
@@ -324,6 +344,10 @@ class GraspPlanner:
             stats.blockers.update(c for c in CATEGORIES if self.world.gripper_collides(T, (c,)))
             stats.blockers["sampled"] += 1
         self.world.allow(None)
+
+    def last(self, scores: F64) -> np.ndarray | None:
+        """(P, M) bool: the candidates tried only after every other one of the top fraction."""
+        return None if self.late is None else np.broadcast_to(self.late, scores.shape)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
         return targets.poses[p] @ self.candidates.T_obj_tcp[m]

@@ -51,6 +51,12 @@ class GraspDB:
         return self.T_obj_tcp[:, :3, 2]
 
     @property
+    def depth(self) -> F64:
+        """(N,) m, the TCP's offset from the contacts' midpoint along the approach (the recipe's
+        grasps.depth_offset that made the grasp: the larger, the deeper the pads reach over the part)."""
+        return np.einsum("ni,ni->n", self.T_obj_tcp[:, :3, 3] - self.contacts.mean(axis=1), self.approach)
+
+    @property
     def closing(self) -> F64:
         """(N, 3) closing axes (TCP x) in the object frame."""
         return self.T_obj_tcp[:, :3, 0]

@@ -209,7 +209,7 @@ class PickLoop:
             self.goto(self.views.next())
             return
         if self.pending is None:  # the pipeline is empty: wait for this frame's plan
-            job = self.submit(*got, self.robot.joints(), None)
+            job = self.submit(*got, self.robot.joints(), None, idle=True)
             res, wait = self.collect(job)
             if res.result.pick is None:
                 return self.early_exit(job, res, wait)
@@ -249,12 +249,13 @@ class PickLoop:
         T = self.robot.flange_pose() @ self.camera.T_flange_cam
         return frame, Viewpoint(self.here.index if self.here is not None else -1, T, self.robot.joints())
 
-    def submit(self, frame: Frame | None, view: Viewpoint | None, q_start: F64, busy: F64 | None) -> Job:
-        """Hand a frame (or, without one, a motion to plan) to the worker, with the attempts' outcomes so far."""
+    def submit(self, frame: Frame | None, view: Viewpoint | None, q_start: F64, busy: F64 | None, idle: bool = False) -> Job:
+        """Hand a frame (or, without one, a motion to plan) to the worker, with the attempts' outcomes so far
+        (`idle`: the robot waits for it)."""
         self.seq += 1
         outcomes, self.outcomes = (self.outcomes, []) if frame is not None else ([], self.outcomes)
         job = Job(self.seq, frame, view, np.asarray(q_start, dtype=np.float64), self.views.next(), busy, outcomes,
-                  self.robot.now())
+                  self.robot.now(), idle=idle)
         self.worker.submit(job)
         return job
 

@@ -9,8 +9,9 @@ place pose to the next viewpoint (the next acquisition) and a retreat from the t
 lift to that viewpoint, used when the gripper's checks fail.
 
 While the robot picks one part, the next job already looks at the bin it is picking from
-(masked time): that part (`busy`) is not offered as a target, and its points stay in the
-scene as occupied voxels until a later view shows it gone. Outcomes of finished attempts
+(masked time): that part (`busy`) and its neighbours within the run's `disturb_radius` (the
+pick may move them) are not offered as targets, and its points stay in the scene as occupied
+voxels until a later view shows it gone. Outcomes of finished attempts
 reach the pose buffer with the next job (`picked`, `grasp_failed`).
 """
 
@@ -26,6 +27,7 @@ from pickalo.runtime import rejection
 from pickalo.runtime.buffer import PoseBuffer, ViewEvidence
 from pickalo.runtime.cell import Camera, Frame
 from pickalo.runtime.depth import DepthEstimator, DepthInput, StereoRig
+from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64
 from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
@@ -80,14 +82,20 @@ class Perception:
 
     def __init__(self, depth: DepthEstimator, segmenter: Segmenter, poses: PoseEstimator, buffer: PoseBuffer,
                  builder: SceneBuilder, static: list[StaticBox], rig: StereoRig, centroid: F64, cfg: Any) -> None:
-        """`cfg`: perception's `rejection` section plus the run recipe's `perceive` (max_instances, busy_distance)."""
+        """`cfg`: perception's `rejection` section, the run recipe's `perceive` (max_instances, max_instances_idle) and
+        `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are not offered)."""
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
-        self.rejection, self.max_instances, self.busy_distance = cfg.rejection, int(cfg.max_instances), float(cfg.busy_distance)
+        self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
+        self.max_instances, self.max_instances_idle = int(cfg.max_instances), int(cfg.max_instances_idle)
+        if min(self.max_instances, self.max_instances_idle) < 1:
+            raise ConfigError(f"perceive.max_instances ({self.max_instances}) and max_instances_idle "
+                              f"({self.max_instances_idle}) must be at least 1")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
-                 outcomes: list[tuple[int, str]] = ()) -> tuple[Scene, dict[str, Any]]:
+                 outcomes: list[tuple[int, str]] = (), idle: bool = False) -> tuple[Scene, dict[str, Any]]:
+        """The scene of one frame; `idle`: the robot waits for it, only max_instances_idle poses are estimated."""
         info: dict[str, Any] = {}
         tick = time.perf_counter
         t = tick()
@@ -97,7 +105,8 @@ class Perception:
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
         K = self.rig.K_rgb
-        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[: self.max_instances]]
+        limit = self.max_instances_idle if idle else self.max_instances
+        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:limit]]
         t, info["segment_s"] = tick(), tick() - t
         est = self.poses.estimate(frame.rgb, depth, K, masks)
         kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep]
@@ -142,7 +151,7 @@ class PickPipeline:
     def __call__(self, job: Job) -> StepResult:
         if job.frame is None:  # a motion only (to the first viewpoint, or out of a fault)
             return StepResult(None, self.move(job.q_start, job.next_view))
-        scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes)
+        scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes, job.idle)
         if job.cancel.is_set():
             return StepResult(None, None, info)
         plan, stats = self.planner.plan(scene, job.q_start)

@@ -64,8 +64,9 @@ class Cell:
     home: np.ndarray
 
 
-def make_cell(planning=None, grasps=None, symmetry: SymmetryGroup = CYLINDER) -> Cell:
-    """Everything planning needs, built from the recipes (planning may be an edited copy)."""
+def make_cell(planning=None, grasps=None, symmetry: SymmetryGroup = CYLINDER, depth=None) -> Cell:
+    """Everything planning needs, built from the recipes (planning may be an edited copy); `depth`: the
+    grasps' depth offsets (GraspDB.depth; default all equal)."""
     default, robot, cell = recipes()
     planning = default if planning is None else planning
     gripper = Gripper.load("robotiq_2f85")
@@ -76,7 +77,7 @@ def make_cell(planning=None, grasps=None, symmetry: SymmetryGroup = CYLINDER) ->
                            planning.grasp.static_clearance)
     static, T_world_bin, rim_z = cell_geometry(cell)
     T, w, ids = cylinder_grasps() if grasps is None else grasps
-    cand = Candidates.build(T, w, ids, symmetry, np.deg2rad(planning.ranking.symmetry_step_deg))
+    cand = Candidates.build(T, w, ids, np.zeros(len(ids)) if depth is None else depth, symmetry, np.deg2rad(planning.ranking.symmetry_step_deg))
     planner = GraspPlanner(kin, world, gripper, cand, np.zeros(3), T_world_bin, rim_z, GraspPlanner.place_pose(planning), planning,
                            np.array(robot.speed, dtype=float), np.array(robot.acceleration, dtype=float))
     return Cell(planning, robot, gripper, kin, world, planner, static, T_world_bin, home)

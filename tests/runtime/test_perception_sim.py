@@ -88,3 +88,48 @@ def test_the_pose_estimator_gets_the_highest_instances_first():
         depth[:, cols] = d
     assert highest_first(masks, depth, K, T_world_cam).tolist() == [0, 2, 1, 3]
     assert highest_first(masks[:0], depth, K, T_world_cam).tolist() == []
+
+
+def test_a_frame_the_robot_waits_for_gets_fewer_pose_estimates_the_highest_parts(bundle_a):
+    """perceive.max_instances masks reach the pose estimator; with `idle` (nothing overlaps the job) only
+    max_instances_idle of them, the highest parts (camera 1 m up: 8 strips of depth 0.90 .. 0.55 m)."""
+    from types import SimpleNamespace
+
+    from pickalo.runtime.buffer import PoseBuffer
+    from pickalo.runtime.cell import Frame
+    from pickalo.runtime.depth import StereoRig, make_depth_estimator
+    from pickalo.runtime.partmodel import PartModel
+    from pickalo.runtime.pick.pipeline import Perception
+    from pickalo.runtime.scene import SceneBuilder
+
+    h, w = 60, 80
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    depth = np.zeros((h, w), np.float32)
+    masks = np.zeros((8, h, w), bool)
+    for i in range(8):
+        masks[i, :, 10 * i:10 * i + 10] = True
+        depth[:, 10 * i:10 * i + 10] = 0.9 - 0.05 * i  # strip 7 is the highest
+    seen = []
+
+    class Estimator:  # records what it is handed; finds nothing
+        def estimate(self, rgb, depth, K, masks):
+            seen.append(np.stack(masks))
+            return []
+
+    class Segmenter:
+        def segment(self, rgb):
+            return Instances(masks, np.linspace(0.9, 0.2, 8), np.zeros((8, 4)))
+
+    p = compose("run").perception
+    model = PartModel.from_bundle(bundle_a)
+    perception = Perception(make_depth_estimator(p.depth), Segmenter(), Estimator(), PoseBuffer(model, p.buffer),
+                            SceneBuilder(model, p.scene), [], StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
+                            SimpleNamespace(rejection=p.rejection, max_instances=5, max_instances_idle=2, busy_distance=0.02))
+    T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_world_cam[2, 3] = 1.0
+    frame = Frame(np.zeros((h, w, 3), np.uint8), depth, np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8), 0.0)
+    _, info = perception.perceive(frame, T_world_cam)
+    _, info_idle = perception.perceive(frame, T_world_cam, idle=True)
+    np.testing.assert_array_equal(seen[0], masks[[7, 6, 5, 4, 3]])
+    np.testing.assert_array_equal(seen[1], masks[[7, 6]])
+    assert (info["estimated"], info_idle["estimated"]) == (5, 2)

@@ -85,6 +85,9 @@ def test_empty_and_slipping_grasps_retract_and_restart_from_a_fresh_frame(tmp_pa
     told = {t for j in step.jobs for t, why in j.outcomes if why == "grasp_failed"}
     assert failed_tracks <= told
     assert att[2]["track"] > att[1]["track"] + 1  # one job (the cancelled one) in between
+    # The robot stood still for the first job and for each one after a failure: those were `idle` (fewer poses).
+    frames = [j for j in step.jobs if j.frame is not None]
+    assert all(j.idle == (j.busy is None) for j in frames) and sum(j.idle for j in frames) >= 3
     assert s["sr"] == pytest.approx(sum(r["outcome"] == "picked" for r in att) / len(att))
 
 

@@ -34,7 +34,7 @@ YAW_UPRIGHT = [1.0, 0.5, 0.5, 0.0]
 
 
 def test_utility_reproduces_hand_computed_scores():
-    cand = Candidates(np.stack(GRASPS), np.full(4, 0.03), np.arange(4), np.array(["a", "b", "c", "d"]))
+    cand = Candidates(np.stack(GRASPS), np.full(4, 0.03), np.arange(4), np.array(["a", "b", "c", "d"]), np.zeros(4))
     tilted = axis_angle((1, 0, 0), math.pi / 2)  # turns the object's -z onto world +y
     poses = np.stack([transform(t=(0, 0, 0.0)), transform(t=(0, 0, 0.1)), transform(t=(0, 0, 0.2)), transform(tilted, (0, 0, 0.1))])
     scene = Targets(poses, np.array([0.2, 0.6, 1.0, 0.9]), np.arange(4))
@@ -58,14 +58,16 @@ def test_utility_reproduces_hand_computed_scores():
 
 def test_candidates_are_the_database_under_symmetry_and_the_gripper_flip():
     T = np.stack(GRASPS[:2])
-    trivial = Candidates.build(T, np.array([0.02, 0.03]), np.array(["a", "b"]), SymmetryGroup(), math.radians(15))
+    trivial = Candidates.build(T, np.array([0.02, 0.03]), np.array(["a", "b"]), np.array([-0.008, -0.012]), SymmetryGroup(),
+                               math.radians(15))
     assert len(trivial) == 4
     np.testing.assert_allclose(trivial.T_obj_tcp[2:], T @ FLIP)
     assert list(trivial.ids) == ["a", "b", "a", "b"] and list(trivial.width) == [0.02, 0.03, 0.02, 0.03]
+    assert list(trivial.depth) == [-0.008, -0.012] * 2 and list(trivial.shallow()) == [False, True] * 2
     # A cylinder's top grasp turned half about the axis is its own flip: kept once. A side
     # grasp's flip is a new pose. 24 rotations x (1 top + 2 side poses).
     Tc, wc, ic = cylinder_grasps(1)
-    cyl = Candidates.build(Tc, wc, ic, CYLINDER, math.radians(15))
+    cyl = Candidates.build(Tc, wc, ic, np.zeros(len(ic)), CYLINDER, math.radians(15))
     assert len(cyl) == 24 * 3
 
 
@@ -77,6 +79,52 @@ def test_ranked_yields_exactly_the_top_fraction_best_first():
     assert all(s[a] >= s[b] for a, b in zip(got, got[1:]))
     assert len(list(ranked(s[:7], 0.18))) == 2  # ceil(0.18 * 7)
     assert list(ranked(np.array([0.1, 0.5, 0.5]), 1.0)) == [1, 2, 0]  # ties: lower index first
+    # `last`: the same cut, its marked members after the others, each group best first.
+    late = np.random.default_rng(4).random(1000) < 0.4
+    got = list(ranked(s, 0.18, chunk=16, last=late))
+    assert set(got) == set(np.argsort(-s)[:180].tolist())
+    n = int((~late[got]).sum())
+    assert not late[got[:n]].any() and late[got[n:]].all()
+    assert all(s[a] >= s[b] for part in (got[:n], got[n:]) for a, b in zip(part, part[1:]))
+
+
+def test_the_grasp_database_knows_each_grasps_depth_offset():
+    """GraspDB.depth is the TCP's offset from the contacts' midpoint along the approach: what the
+    recipe's grasps.depth_offset put there."""
+    from pickalo.runtime.grasps import GraspDB
+
+    R = axis_angle((1, 1, 0), 0.7)
+    mid = np.array([0.01, -0.02, 0.03])
+    contacts = np.stack([mid - 0.012 * R[:, 0], mid + 0.012 * R[:, 0]])
+    T = np.stack([transform(R, mid + d * R[:, 2]) for d in (-0.008, -0.012, 0.0)])
+    db = GraspDB(T, np.full(3, 0.024), np.ones(3), np.stack([contacts] * 3), np.zeros((3, 2, 3)), np.zeros((3, 3)),
+                 np.array(["a", "b", "c"]))
+    np.testing.assert_allclose(db.depth, [-0.008, -0.012, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("shallow_last", [True, False])
+def test_shallow_grasps_are_a_fallback_when_the_recipe_says_so(shallow_last):
+    """Two top grasps of an upright part closing along the bin axis (equal utility; the shallow one
+    is row 0, first on ties): with shallow_last the deeper one is planned, the shallow one only once
+    voxels beside the deep grasp's lower pad block it; without, the shallow one wins outright."""
+    from planning_cell import LENGTH
+
+    down = frame((0, 0, -1), (1, 0, 0))
+    top = LENGTH / 2  # the top face, object frame (the part is centred on its origin)
+    T = np.stack([down @ transform(t=(0, 0, -(top - 0.003))), down @ transform(t=(0, 0, -(top - 0.012)))])
+    planning, _, _ = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "shallow_last": shallow_last}})
+    cell = make_cell(planning, (T, np.full(2, 0.036), np.array(["shallow", "deep"])), SymmetryGroup(),
+                     depth=np.array([-0.012, -0.008]))
+    pose = cell.T_world_bin @ transform(t=(0, 0, top))
+    plan, _ = cell.planner.plan(make_scene(pose[None], static=cell.static), cell.home)
+    assert plan is not None and plan.grasp_id == ("deep" if shallow_last else "shallow")
+    # Voxels in the +x pad's path (the part's radius + the clearance + half a pad), 3 mm above the deep grasp's pad
+    # edge (TCP 12 mm under the top, pads 30 mm tall: 27 mm under it), 6 mm below the shallow one's (18 mm under it).
+    side = (pose @ T[1] @ np.array([0.018 + 0.004 + 0.003, 0.0, 0.015 - 0.003, 1.0]))[:3]
+    pts = side + np.stack(np.meshgrid(*[np.arange(-0.002, 0.0021, 0.001)] * 3), -1).reshape(-1, 3)
+    plan, stats = cell.planner.plan(make_scene(pose[None], static=cell.static, voxel_points=pts, voxel_size=0.002), cell.home)
+    assert plan is not None and plan.grasp_id == "shallow"
 
 
 def test_no_grasp_in_the_top_fraction_is_an_early_exit():
