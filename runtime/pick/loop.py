@@ -323,8 +323,8 @@ class PickLoop:
             "viewpoint": job.view.index, "track": plan.track_id, "confidence": pick.confidence, "grasp_id": plan.grasp_id,
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "targets", "voxels", "instances", "poses",
-                                    "rejected") if k in info},
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
+                                    "poses", "rejected") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
             rec["truth"] = gt

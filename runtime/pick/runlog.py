@@ -173,7 +173,19 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "windows": windows(records, duration, window_s),
         "truth": truth_by_outcome(attempts),
         "early_exit_blockers": blockers(records),
+        "plan_failures": plan_failures(records),
     }
+
+
+def plan_failures(records: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """Why the candidates tried failed, pooled over every plan (attempts and early exits), most frequent first,
+    with `tried`: the candidates tried in all (where planning time goes)."""
+    total, tried = Counter(), 0
+    for r in records:
+        if r["kind"] in ("attempt", "early_exit") and "failures" in r:
+            total.update(r["failures"])
+            tried += int(r.get("tried", 0))
+    return {"tried": tried, **dict(total.most_common())} if total or tried else {}
 
 
 def blockers(records: Sequence[dict[str, Any]]) -> dict[str, float]:

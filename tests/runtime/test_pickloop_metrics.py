@@ -56,6 +56,17 @@ def test_early_exit_blockers_are_pooled_over_the_sampled_candidates():
     assert s["early_exit_blockers"] == pytest.approx({"static": 30 / 40, "targets": 4 / 40, "voxels": 25 / 40})
 
 
+def test_plan_failures_are_pooled_over_attempts_and_early_exits():
+    rs = records()
+    assert summary(rs, 1.0, 60.0)["plan_failures"] == {}  # no record said why
+    rs[1].update(tried=3, failures={"stage1: gripper in collision": 2})
+    rs[3].update(tried=5, failures={"stage1: gripper in collision": 1, "stage2: approach blocked": 3, "budget": 1})
+    rs[4].update(tried=1, failures={})
+    f = summary(rs, 1.0, 60.0)["plan_failures"]
+    assert f == {"tried": 9, "stage1: gripper in collision": 3, "stage2: approach blocked": 3, "budget": 1}
+    assert list(f)[:2] == ["tried", "stage1: gripper in collision"]  # most frequent first
+
+
 def test_simulated_attempts_summarise_their_pose_error_per_outcome():
     rs = records()
     errors = iter([(0.5, 1.0), (6.0, 9.0), (1.5, 2.0), (0.7, 0.5), (1.0, 3.0)])

@@ -83,6 +83,8 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     picked = [r for r in att if r["outcome"] == "picked"]
     assert all({"to_pregrasp", "approach", "close", "lift", "to_place", "release", "to_view"} <= set(r["phases"]) for r in picked)
     assert all(r["planning_ms"] > 0 and r["grasp_id"] and 0 < r["confidence"] <= 1 for r in picked)
+    # Why the plan tried what it tried: every candidate before the chosen one failed for one logged reason.
+    assert all(sum(r["failures"].values()) == r["tried"] - 1 for r in att)
 
 
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
