@@ -12,7 +12,7 @@ paper (Grasp Ranking Strategy):
     S_height = (h - h_min) / (h_max - h_min)  h: the part centroid's height, over the validated poses
 
 Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
-the cut's shallow grasps, a later grasps.depth_offset, after all its deeper ones). Stage 1 (static pose
+the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
 corridor against the static cell; screened in batches), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
@@ -81,7 +81,7 @@ class Candidates:
         return cls.build(db.T_obj_tcp, db.width, db.ids, db.depth, bundle.symmetry, step_rad)
 
     def shallow(self, tolerance: float = 1e-4) -> np.ndarray:
-        """(M,) bool: grasps shallower than the deepest (a later grasps.depth_offset: less pad on the part)."""
+        """(M,) bool: grasps shallower than the deepest (a more negative grasps.depth_offset: less pad on the part)."""
         return self.depth < self.depth.max(initial=-np.inf) - tolerance
 
     def __len__(self) -> int:

@@ -20,8 +20,9 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
                            #   resolution (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg); 15 deg
                            #   made 1.6x the candidates, all checked in a crowded heap (make bench ONLY=planning, CPU p50: 35 -> 17 ms)
   chunk: 64                # candidates sorted at a time, best first (an implementation detail of the cut)
-  shallow_last: true       # the cut's shallow grasps (a later grasps.depth_offset: part B's 3 mm of pad across its flange
-                           #   rim) are tried only after every deeper one in it fails: a fallback, not a rival
+  shallow_last: true       # the cut's shallow grasps (a more negative grasps.depth_offset: part B's 3 mm of pad across its flange
+                           #   rim) are tried only after every deeper one in it fails: a fallback, not a rival (within
+                           #   max_stage2 and the timeout, which may end the plan first)
 
 grasp:
   pre_grasp: 0.08          # m, pre-grasp pose: back along the approach axis from the grasp

@@ -15,10 +15,11 @@ Masked time (paper): with `masked`, the frame taken at the end of the release ph
 the viewpoint where the next pick starts) is handed to the worker *before* the robot
 executes the pick planned from the previous frame; perception and planning of cycle k+1
 run while the robot executes cycle k. The frame is therefore one pick old when its plan
-is used: the part being picked meanwhile is passed as `busy` (not a target; its points
-stay voxels); a failed grasp, which may have disturbed the bin, discards the overlapped
-job and restarts from a fresh frame, and so does a plan whose target lay within
-`disturb_radius` of the part just picked (the fingers may have pushed it). When the pipeline is empty (the start,
+is used: the part being picked meanwhile is passed as `busy`, and neither it nor its
+neighbours within `disturb_radius` (the fingers may push them) are targets: their points
+stay voxels. A failed grasp, which may have disturbed the bin, discards the overlapped job
+and restarts from a fresh frame, and so does (a guard) a plan whose target still lies
+within `disturb_radius` of the part just picked. When the pipeline is empty (the start,
 after a failure or an early exit) the robot waits for the plan of a fresh frame and then
 takes one more frame at the same spot to overlap the next job.
 
@@ -209,7 +210,7 @@ class PickLoop:
             self.goto(self.views.next())
             return
         if self.pending is None:  # the pipeline is empty: wait for this frame's plan
-            job = self.submit(*got, self.robot.joints(), None, idle=True)
+            job = self.submit(*got, self.robot.joints(), None, idle=self.cfg.masked)  # unmasked: the same perception
             res, wait = self.collect(job)
             if res.result.pick is None:
                 return self.early_exit(job, res, wait)
@@ -227,8 +228,9 @@ class PickLoop:
         res, wait = self.collect(nxt)
         if res.result.pick is None:
             return self.early_exit(nxt, res, wait)
-        gap = float(np.linalg.norm(res.result.pick.T_world_obj[:3, 3] - pick.T_world_obj[:3, 3]))
-        if gap < self.cfg.disturb_radius:  # the pick just made may have moved it: look again first
+        gap = float(np.linalg.norm(res.result.pick.centre - pick.centre))
+        if gap < self.cfg.disturb_radius:  # the pick just made may have moved it: look again first (a guard
+            # for any worker step: PickPipeline already offers no target this near the part being picked)
             self.write({"kind": "replan", "reason": f"the next target lay {gap * 100:.1f} cm from the part just picked",
                         "compute_s": res.compute_s, "wait_s": wait})
             return

@@ -48,6 +48,7 @@ class Pick:
     view: Viewpoint  # the next viewpoint
     T_world_obj: F64  # the target's fused pose
     confidence: float
+    centre: F64  # (3,) its centroid in the world: what disturb_radius is measured from
 
     @property
     def start(self) -> F64:
@@ -164,6 +165,8 @@ class PickPipeline:
             retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
             if to_view is not None and retreat is not None:
                 T = scene.targets[plan.target].T_world_obj
-                return StepResult(Pick(plan, to_view, retreat, job.next_view, T, scene.targets[plan.target].confidence), None, info)
+                pick = Pick(plan, to_view, retreat, job.next_view, T, scene.targets[plan.target].confidence,
+                            centre(T, self.perception.centroid))
+                return StepResult(pick, None, info)
             info["failures"]["no motion to the next viewpoint"] = 1
         return StepResult(None, self.move(job.q_start, job.next_view), info)

@@ -10,6 +10,7 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
   and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
   `touches` counts the contacts of robot links with other parts, `touched` names those links per phase;
+  `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate
   tried collided, `blockers` says how many of a sample of them each collision category
@@ -178,8 +179,9 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
 
 
 def plan_failures(records: Sequence[dict[str, Any]]) -> dict[str, int]:
-    """Why the candidates tried failed, pooled over every plan (attempts and early exits), most frequent first,
-    with `tried`: the candidates tried in all (where planning time goes)."""
+    """Why plans failed, pooled over every plan (attempts and early exits), most frequent first: the reasons of
+    the candidates tried, and an early exit's own (`budget`: stage-2 attempts or time spent; no motion to the next
+    viewpoint), with `tried`: the candidates tried in all (where planning time goes)."""
     total, tried = Counter(), 0
     for r in records:
         if r["kind"] in ("attempt", "early_exit") and "failures" in r:

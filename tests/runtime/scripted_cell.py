@@ -208,6 +208,6 @@ class Step:
             motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5),
             motion("lift", GRASP, PRE), motion("to_place", PRE, PLACE)))
         pick = Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
-                    np.eye(4), 0.8)
+                    np.eye(4), 0.8, np.zeros(3))
         return StepResult(pick, None, info)
 

@@ -43,6 +43,7 @@ def test_masked_time_takes_compute_off_the_critical_path(tmp_path):
     cost = 1.0
     s_on, rec_on, robot_on, _ = run(tmp_path / "on", True, cost)
     s_off, rec_off, robot_off, step_off = run(tmp_path / "off", False, cost)
+    assert not any(j.idle for j in step_off.jobs)  # the ablation changes the schedule only, not the perception
     assert robot_on.waits == pytest.approx([cost])  # the pipeline's first fill
     assert robot_off.waits == pytest.approx([cost] * step_off.frames)
     for rs, masked in ((rec_on, True), (rec_off, False)):
