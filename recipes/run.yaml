@@ -45,9 +45,10 @@ perceive:                # per view, in the masked-time worker
                          #   validated targets in a full bin (each must be seen in two views in a row): with 30,
                          #   about 25 targets, and every grasp in their top 18% often collides (early exits ~20%).
                          #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s)
-  max_instances_idle: 20 # ... with masked time, for a frame the robot stands still for (the start, after a failed grasp,
-                         #   an early exit or a replan: nothing to overlap): the highest parts, most of them tracked
-                         #   already, sooner (masked=off keeps max_instances: the ablation changes the schedule only)
+  max_instances_idle: 20 # ... with masked time, for a frame the robot stands still for (the start, after a failed grasp
+                         #   or a replan: nothing to overlap): the highest parts, most of them tracked already, sooner.
+                         #   Not after an early exit since the last pick: 20 gave ~10 targets, often all blocked, and
+                         #   early exits came in runs (part B, 10 min, oracle: EER 5-7 %). masked=off keeps max_instances
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop

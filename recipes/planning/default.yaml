@@ -25,7 +25,9 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
                            #   max_stage2 and the timeout, which may end the plan first)
 
 grasp:
-  pre_grasp: 0.08          # m, pre-grasp pose: back along the approach axis from the grasp
+  pre_grasp: 0.05          # m, pre-grasp pose: back along the approach axis from the grasp. The straight approach is the
+                           #   slowest motion (approach_speed): 8 cm cost ~0.17 s a pick more (part B, 10 min, oracle:
+                           #   696 -> 720 MPPH; success and early exits the same within the runs' noise)
   clearance: 0.004         # m per finger: the gripper opens to width + 2 * clearance (at most its stroke). The simulated
                            #   part is its convex pieces, up to 3.4 mm (p90 1.6 mm) outside the mesh, plus Bullet's 1 mm
                            #   margin: at 2 mm the fingers pushed the part on the way down (part B, 10 min: success 77 ->

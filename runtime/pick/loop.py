@@ -210,7 +210,9 @@ class PickLoop:
             self.goto(self.views.next())
             return
         if self.pending is None:  # the pipeline is empty: wait for this frame's plan
-            job = self.submit(*got, self.robot.joints(), None, idle=self.cfg.masked)  # unmasked: the same perception
+            # Fewer pose estimates, sooner: with masked time only (off, the ablation keeps the perception), and not
+            # after an early exit since the last pick (the highest parts' grasps were not enough: EE cascades).
+            job = self.submit(*got, self.robot.joints(), None, idle=self.cfg.masked and not self.early_in_row)
             res, wait = self.collect(job)
             if res.result.pick is None:
                 return self.early_exit(job, res, wait)
@@ -322,6 +324,7 @@ class PickLoop:
         rec: dict[str, Any] = {
             "kind": "attempt", "iteration": self.iteration, "t_start": self.clock(), "masked": self.cfg.masked,
             "frame_age_s": self.robot.now() - job.submitted, "overlapped": job.busy is not None,
+            "idle": job.idle,
             "viewpoint": job.view.index, "track": plan.track_id, "confidence": pick.confidence, "grasp_id": plan.grasp_id,
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
@@ -413,7 +416,7 @@ class PickLoop:
     def early_exit(self, job: Job, res: JobResult, wait: float) -> None:
         info = res.result.info
         rec: dict[str, Any] = {
-            "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
+            "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "idle": job.idle, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",

@@ -92,11 +92,16 @@ def test_empty_and_slipping_grasps_retract_and_restart_from_a_fresh_frame(tmp_pa
     assert s["sr"] == pytest.approx(sum(r["outcome"] == "picked" for r in att) / len(att))
 
 
-def test_early_exit_moves_on_and_counts(tmp_path):
-    s, rec, _, _ = run(tmp_path, False, 0.5, early={2, 3})
+@pytest.mark.parametrize("masked", [False, True])
+def test_early_exit_moves_on_and_counts(tmp_path, masked):
+    s, rec, _, step = run(tmp_path, masked, 0.5, early={2, 3})
     ee = [r for r in rec if r["kind"] == "early_exit"]
     assert len(ee) == 2 and ee[0]["viewpoint"] != ee[1]["viewpoint"]
     assert s["early_exits"] == 2 and s["eer"] == pytest.approx(2 / (2 + s["attempts"]))
+    # The frame after an early exit gets every pose estimate (the capped set was not enough), until a pick succeeds.
+    frames = [j for j in step.jobs if j.frame is not None]
+    assert [j.idle for j in frames[:5]] == ([True, False, False, False, False] if masked else [False] * 5)
+    assert [r["idle"] for r in ee] == [False, False]
 
 
 def test_worker_failure_stops_the_robot_at_rest_and_is_logged(tmp_path):
