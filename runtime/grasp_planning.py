@@ -49,6 +49,7 @@ from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
 _LOOSE = frozenset({"targets", "voxels"})  # what is left to check once the static cell is screened
+STATIC_BLOCKED = "stage1: gripper against the static cell"  # the chunk's batch check; the rest: "gripper in collision"
 TERMS = ("align", "yaw", "conf", "height")
 
 
@@ -308,7 +309,7 @@ class GraspPlanner:
                         return None, stats
                     stats.tried += 1
                     if blocked:
-                        stats.failures["stage1: gripper in collision"] += 1
+                        stats.failures[STATIC_BLOCKED] += 1
                         continue
                     t1 = time.perf_counter()
                     s1 = self.stage1(targets, p, m, q_start, screened=True)
@@ -328,7 +329,7 @@ class GraspPlanner:
             stats.cpu_planning = time.thread_time() - c0
             self.world.allow(None)
             self.world.hold(None)
-        if stats.tried and stats.failures["stage1: gripper in collision"] == stats.tried:
+        if stats.tried and stats.failures[STATIC_BLOCKED] + stats.failures["stage1: gripper in collision"] == stats.tried:
             self._diagnose(targets, scores, stats)
         return None, stats
 

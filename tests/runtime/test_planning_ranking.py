@@ -142,7 +142,7 @@ def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     plan, stats = cell.planner.plan(scene, cell.home)
     assert plan is None
     assert stats.cut == math.ceil(0.18 * 6 * len(cell.planner.candidates)) and stats.tried == stats.cut
-    assert set(stats.failures) == {"stage1: gripper in collision"}
+    assert set(stats.failures) == {"stage1: gripper against the static cell"}
     # Why: the diagnosis samples the tried candidates; the walls (static) block each, no voxel exists here.
     n = planning.grasp.diagnose
     assert stats.blockers["sampled"] == n and stats.blockers["static"] == n and stats.blockers["voxels"] == 0
