@@ -49,7 +49,7 @@ from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
 _LOOSE = frozenset({"targets", "voxels"})  # what is left to check once the static cell is screened
-STATIC_BLOCKED = "stage1: gripper against the static cell"  # the chunk's batch check; the rest: "gripper in collision"
+STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s batch check; there "gripper in collision" is the rest
 TERMS = ("align", "yaw", "conf", "height")
 
 

@@ -25,7 +25,8 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
                            #   max_stage2 and the timeout, which may end the plan first)
 
 grasp:
-  pre_grasp: 0.05          # m, pre-grasp pose: back along the approach axis from the grasp. The straight approach is the
+  pre_grasp: 0.05          # m, pre-grasp pose: back along the approach axis from the grasp (and the approach corridor checked
+                           #   against the static cell in stage 1). The straight approach is the
                            #   slowest motion (approach_speed): 8 cm cost ~0.17 s a pick more (part B, 10 min, oracle:
                            #   696 -> 720 MPPH; success and early exits the same within the runs' noise)
   clearance: 0.004         # m per finger: the gripper opens to width + 2 * clearance (at most its stroke). The simulated

@@ -255,7 +255,7 @@ class PickLoop:
 
     def submit(self, frame: Frame | None, view: Viewpoint | None, q_start: F64, busy: F64 | None, idle: bool = False) -> Job:
         """Hand a frame (or, without one, a motion to plan) to the worker, with the attempts' outcomes so far
-        (`idle`: the robot waits for it)."""
+        (`idle`: fewer pose estimates, see cycle)."""
         self.seq += 1
         outcomes, self.outcomes = (self.outcomes, []) if frame is not None else ([], self.outcomes)
         job = Job(self.seq, frame, view, np.asarray(q_start, dtype=np.float64), self.views.next(), busy, outcomes,

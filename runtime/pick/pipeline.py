@@ -96,7 +96,7 @@ class Perception:
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
                  outcomes: list[tuple[int, str]] = (), idle: bool = False) -> tuple[Scene, dict[str, Any]]:
-        """The scene of one frame; `idle`: the robot waits for it, only max_instances_idle poses are estimated."""
+        """The scene of one frame; `idle`: only max_instances_idle poses are estimated (the loop says when)."""
         info: dict[str, Any] = {}
         tick = time.perf_counter
         t = tick()

@@ -19,6 +19,7 @@ from omegaconf import OmegaConf
 from pickalo.runtime import timing
 from pickalo.runtime.cell import Collision, Frame, Intrinsics, MotionResult
 from pickalo.runtime.config import RECIPES
+from pickalo.runtime.geometry import transform
 from pickalo.runtime.grasp_planning import PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.loop import LoopConfig
@@ -208,6 +209,6 @@ class Step:
             motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5),
             motion("lift", GRASP, PRE), motion("to_place", PRE, PLACE)))
         pick = Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
-                    np.eye(4), 0.8, np.zeros(3))
+                    transform(t=(float(job.seq), 0.0, 0.0)), 0.8, np.zeros(3))  # poses apart, centroids together
         return StepResult(pick, None, info)
 

@@ -60,10 +60,10 @@ def test_plan_failures_are_pooled_over_attempts_and_early_exits():
     rs = records()
     assert summary(rs, 1.0, 60.0)["plan_failures"] == {}  # no record said why
     rs[1].update(tried=3, failures={"stage1: gripper in collision": 2})
-    rs[3].update(tried=4, failures={"stage1: gripper in collision": 1, "stage2: approach blocked": 3, "budget": 1})
+    rs[3].update(tried=4, failures={"stage1: gripper in collision": 2, "stage2: approach blocked": 2, "budget": 1})
     rs[4].update(tried=1, failures={})
     f = summary(rs, 1.0, 60.0)["plan_failures"]
-    assert f == {"tried": 8, "stage1: gripper in collision": 3, "stage2: approach blocked": 3, "budget": 1}
+    assert f == {"tried": 8, "stage1: gripper in collision": 4, "stage2: approach blocked": 2, "budget": 1}
     assert list(f)[:2] == ["tried", "stage1: gripper in collision"]  # most frequent first
 
 

@@ -104,6 +104,15 @@ def test_early_exit_moves_on_and_counts(tmp_path, masked):
     assert [r["idle"] for r in ee] == [False, False]
 
 
+def test_a_pick_lifts_the_early_exit_rule_and_a_later_fresh_frame_is_idle_again(tmp_path):
+    # Frames: 1 idle (pick A), 2 overlapped (early exit), 3 and 4 after it (full; 4 plans B), 5 overlapped
+    # during B (plans C), 6 overlapped during C, dropped when C comes up empty, 7 fresh: idle again.
+    s, rec, _, step = run(tmp_path, True, 0.5, early={2, 3}, script=["held", "held", "empty"])
+    assert [r["outcome"] for r in attempts(rec)][:3] == ["picked", "picked", "empty"]
+    frames = [j for j in step.jobs if j.frame is not None]
+    assert [j.idle for j in frames[:7]] == [True, False, False, False, False, False, True]
+
+
 def test_worker_failure_stops_the_robot_at_rest_and_is_logged(tmp_path):
     # Jobs: 1 the move to the first viewpoint, 2 the first frame, 3 the overlapped one (raises).
     s, rec, robot, _ = run(tmp_path, True, 1.0, fail_on=3)
@@ -230,7 +239,8 @@ def test_runlog_refuses_an_existing_run_and_skips_a_torn_last_line(tmp_path):
 
 
 def test_a_plan_for_a_neighbour_of_the_picked_part_is_made_again(tmp_path):
-    """Every scripted target sits at the same place: each overlapped plan is dropped after the pick
+    """Every scripted target's centroid sits at the same place (their poses' origins lie 1 m apart: the
+    loop measures from the centroid, as the worker does): each overlapped plan is dropped after the pick
     (it may have been pushed) and made again from a fresh frame, so every job is waited for."""
     cost = 1.0
     s, rec, robot, step = run(tmp_path, True, cost, disturb_radius=0.05)
