@@ -288,16 +288,20 @@ class PickLoop:
         self._answer(job)
 
     def goto(self, view: Viewpoint) -> None:
-        """Move to a viewpoint along a motion the worker plans."""
-        self.seq += 1
-        job = Job(self.seq, None, None, self.robot.joints(), view, submitted=self.robot.now())
-        self.worker.submit(job)
-        res, _ = self.collect(job)
-        m = res.result.move
-        if m is None:
-            raise Stop(f"no collision-free motion to viewpoint {view.index}")
-        self.move(m, {})
-        self.here = view
+        """Move to a viewpoint along a motion the worker plans; where it finds none (e.g. from where a protective
+        stop left the arm), to the next viewpoint: the run stops only when none can be reached."""
+        for _ in range(len(self.views)):
+            self.seq += 1
+            job = Job(self.seq, None, None, self.robot.joints(), view, submitted=self.robot.now())
+            self.worker.submit(job)
+            res, _ = self.collect(job)
+            if res.result.move is not None:
+                self.move(res.result.move, {})
+                self.here = view
+                return
+            self.write({"kind": "unreachable", "viewpoint": view.index, "reason": "no collision-free motion to it"})
+            view = self.views.next()
+        raise Stop(f"no collision-free motion to any of the {len(self.views)} viewpoints")
 
     # -- execution -----------------------------------------------------------------------------
     def move(self, m: Motion, rec: dict[str, Any]) -> None:

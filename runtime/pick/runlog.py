@@ -20,6 +20,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   interruption; with the action taken (`continue` or `stop`);
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the
   part just picked) and is made again from a fresh frame;
+- `unreachable`: a viewpoint the robot had to move to (after a fault) with no collision-free motion
+  from where it stood; the next one is tried, and the run stops only when none can be reached;
 - `aborted`: the attempt under way when Ctrl-C came (not counted as an attempt);
 - `end`: why the run stopped.
 

@@ -191,13 +191,15 @@ class Step:
     cost: float
     fail_on: int | None = None  # job seq that raises
     early: set[int] = field(default_factory=set)  # frame jobs (1-based count) with nothing feasible
+    unreachable: set[int] = field(default_factory=set)  # viewpoint indices no motion of a frameless job reaches
     jobs: list[Job] = field(default_factory=list)
     frames: int = 0
 
     def __call__(self, job: Job) -> StepResult:
         self.jobs.append(job)
         if job.frame is None:
-            return StepResult(None, motion("to_view", job.q_start, job.next_view.q))
+            reached = job.next_view.index not in self.unreachable
+            return StepResult(None, motion("to_view", job.q_start, job.next_view.q) if reached else None)
         self.frames += 1
         self.timer.advance(self.cost)
         if job.seq == self.fail_on:

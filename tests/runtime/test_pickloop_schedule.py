@@ -22,10 +22,11 @@ sys.path.insert(0, str(HERE))
 import scripted_cell as sc  # noqa: E402
 
 
-def run(tmp_path, masked, cost, script=(), minutes=1.0, fail_on=None, early=(), robot_kw=None, camera_fail=(), **cfg):
+def run(tmp_path, masked, cost, script=(), minutes=1.0, fail_on=None, early=(), robot_kw=None, camera_fail=(),
+        unreachable=(), **cfg):
     clock, timer = sc.Clock(), sc.FakeTimer()
     robot, gripper, camera = sc.Robot(clock, **(robot_kw or {})), sc.Gripper(clock, list(script)), sc.Camera(set(camera_fail))
-    step = sc.Step(timer, cost, fail_on, set(early))
+    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable))
     log = RunLog(tmp_path / "run")
     loop = PickLoop(camera, robot, gripper, sc.Views(), Worker(step, timer), log, sc.config(masked, minutes, **cfg))
     summary = loop.run()
@@ -259,3 +260,13 @@ def test_out_of_range_recovery_settings_are_refused(bad):
     assert LoopConfig.from_recipe(compose("run")).recover_tries == 3
     with pytest.raises(ConfigError, match="recover_speed"):
         LoopConfig.from_recipe(compose("run", [bad]))
+
+
+def test_an_unreachable_viewpoint_is_skipped_and_none_reachable_stops_the_run(tmp_path):
+    s, rec, _, _ = run(tmp_path / "one", True, 1.0, unreachable={0})  # the first viewpoint handed out
+    skipped = [r for r in rec if r["kind"] == "unreachable"]
+    assert len(skipped) == 1 and skipped[0]["viewpoint"] == 0
+    assert s["picks"] >= 3 and s["stopped"].startswith("time")
+    s, rec, _, _ = run(tmp_path / "none", True, 1.0, unreachable=set(range(len(sc.VIEWS))))
+    assert [r["viewpoint"] for r in rec if r["kind"] == "unreachable"] == list(range(len(sc.VIEWS)))
+    assert s["attempts"] == 0 and "no collision-free motion to any of the 5 viewpoints" in s["stopped"]
