@@ -49,7 +49,8 @@ from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
 _LOOSE = frozenset({"targets", "voxels"})  # what is left to check once the static cell is screened
-STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s batch check; there "gripper in collision" is the rest
+STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s batch check ...
+GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... and stage1's own check (in plan(): targets or voxels)
 TERMS = ("align", "yaw", "conf", "height")
 
 
@@ -329,7 +330,7 @@ class GraspPlanner:
             stats.cpu_planning = time.thread_time() - c0
             self.world.allow(None)
             self.world.hold(None)
-        if stats.tried and stats.failures[STATIC_BLOCKED] + stats.failures["stage1: gripper in collision"] == stats.tried:
+        if stats.tried and stats.failures[STATIC_BLOCKED] + stats.failures[GRIPPER_BLOCKED] == stats.tried:
             self._diagnose(targets, scores, stats)
         return None, stats
 
@@ -365,7 +366,7 @@ class GraspPlanner:
         w.hold(None)
         w.set_opening(self.opening(m))
         if w.gripper_collides(T, _LOOSE if screened else ALL):
-            return "stage1: gripper in collision"
+            return GRIPPER_BLOCKED
         q_grasp = self.kin.ik(T, q_seed)
         if q_grasp is None:
             return "stage1: grasp unreachable"

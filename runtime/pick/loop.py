@@ -219,7 +219,7 @@ class PickLoop:
             self.pending = (res.result.pick, job, res, wait)
             got = self.capture() if self.cfg.masked else None  # the next job's frame, from the same spot
         (pick, job, res, wait), self.pending = self.pending, None
-        nxt = self.submit(*got, pick.view.q, pick.T_world_obj) if got is not None else None
+        nxt = self.submit(*got, pick.view.q, pick.centre) if got is not None else None
         ok = self.execute(pick, job, res, wait)
         if nxt is None:
             return

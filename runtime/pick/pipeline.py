@@ -96,7 +96,8 @@ class Perception:
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
                  outcomes: list[tuple[int, str]] = (), idle: bool = False) -> tuple[Scene, dict[str, Any]]:
-        """The scene of one frame; `idle`: only max_instances_idle poses are estimated (the loop says when)."""
+        """The scene of one frame; `busy`: the world centroid of the part being picked meanwhile (Pick.centre);
+        `idle`: only max_instances_idle poses are estimated (the loop says when)."""
         info: dict[str, Any] = {}
         tick = time.perf_counter
         t = tick()
@@ -118,7 +119,7 @@ class Perception:
                                     ViewEvidence(depth, K, T_world_cam))
         if busy is not None and tracks:  # the part being picked right now will be gone
             c = centre(np.stack([tr.pose for tr in tracks]), self.centroid)
-            far = np.linalg.norm(c - centre(busy, self.centroid), axis=1) > self.busy_distance
+            far = np.linalg.norm(c - np.asarray(busy, dtype=np.float64), axis=1) > self.busy_distance
             tracks = [tr for tr, ok in zip(tracks, far) if ok]
         targets = [Target(tr.id, tr.pose, tr.confidence) for tr in tracks]
         # Occupied voxels are what neither a target nor the static cell explains (paper: Scene

@@ -42,7 +42,7 @@ class Job:
     view: Viewpoint | None  # where the frame was taken (the camera pose)
     q_start: F64  # where the robot will stand when it uses the result
     next_view: Viewpoint  # where it goes after the pick (its next acquisition)
-    busy: F64 | None = None  # T_world_obj of a part being picked meanwhile: it will be gone, not a target
+    busy: F64 | None = None  # (3,) world centroid of a part being picked meanwhile: it will be gone, not a target
     outcomes: list[tuple[int, str]] = field(default_factory=list)  # (track id, reason) for the pose buffer
     submitted: float = 0.0  # cell clock (s)
     idle: bool = False  # perceive fewer instances, sooner: the robot waits for it (masked time, no early exit since the last pick)
