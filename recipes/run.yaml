@@ -44,11 +44,10 @@ perceive:                # per view, in the masked-time worker
   max_instances: 60      # masks (the highest parts first) sent to the pose estimator; fewer give too few
                          #   validated targets in a full bin (each must be seen in two views in a row): with 30,
                          #   about 25 targets, and every grasp in their top 18% often collides (early exits ~20%).
-                         #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s)
-  max_instances_idle: 20 # ... with masked time, for a frame the robot stands still for (the start, after a failed grasp
-                         #   or a replan: nothing to overlap): the highest parts, most of them tracked already, sooner.
-                         #   Not after an early exit since the last pick: 20 gave ~10 targets, often all blocked, and
-                         #   early exits came in runs (part B, 10 min, oracle: EER 5-7 %). masked=off keeps max_instances
+                         #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s).
+                         #   Also for a frame the robot stands still for: 20 there gave its plan ~1.8 s sooner but
+                         #   early exits in 22-45 % of such frames (1-3 % with 60), as much time lost again
+                         #   (part B, 30 min, Mask R-CNN: 17 of 27 early exits)
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop

@@ -80,6 +80,7 @@ class Collision:
     other: str  # "table", "bin", "part:<id>"
     depth: float  # penetration (m, >= 0)
     position: F64 = field(default_factory=lambda: np.zeros(3))  # world (m)
+    force: float = 0.0  # N: the hardest this pair pushed in one step (what a protective stop stopped on)
 
 
 @dataclass

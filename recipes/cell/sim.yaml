@@ -17,7 +17,9 @@ physics:
   rest_spin: 1.0         # rad/s: ... and turning slower than this is at rest
   freeze_after: 0.1      # s at rest before a part is frozen (made static until motion reaches it)
   wake_margin: 0.005     # m: motion wakes frozen parts within this (+ its travel) of its bounding box
-  wake_speed: 0.1        # m/s: parts slower than this wake no others (jiggles stay local)
+  wake_speed: 0.1        # m/s: parts slower than this wake no others (jiggles stay local) ...
+  wake_force: 5.0        # N: ... unless they press on a frozen one harder than this (part B weighs 1.1 N): a part
+                         #   a finger pushes slowly into the heap moves its neighbours
   tick_steps: 5          # physics steps between wake / freeze checks
   settle_time: 4.0       # s simulated at most per dropped batch
   final_settle_time: 3.0 # s simulated at most after the last batch

@@ -142,8 +142,7 @@ def build(cfg: Any) -> Run:
         perception = Perception(
             make_depth_estimator(p.depth), segmenter, make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
             SceneBuilder(model, p.scene), static, stereo_rig(camera), model.centroid,
-            SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances,
-                            max_instances_idle=cfg.perceive.max_instances_idle, busy_distance=cfg.disturb_radius))
+            SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
         grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
         kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
         home = np.asarray(cfg.robot.home, dtype=np.float64)

@@ -110,7 +110,8 @@ class Halted(Exception):
 
 
 def _collision(c) -> dict[str, Any]:
-    return {"link": c.link, "other": c.other, "depth": float(c.depth), "time": float(c.time)}
+    return {"link": c.link, "other": c.other, "depth": float(c.depth), "time": float(c.time), "force": float(c.force),
+            "position": [float(v) for v in c.position]}
 
 
 def retrace(m: Motion, q: F64) -> F64:
@@ -210,9 +211,7 @@ class PickLoop:
             self.goto(self.views.next())
             return
         if self.pending is None:  # the pipeline is empty: wait for this frame's plan
-            # Fewer pose estimates, sooner: with masked time only (off, the ablation keeps the perception), and not
-            # after an early exit since the last pick (the highest parts' grasps were not enough: EE cascades).
-            job = self.submit(*got, self.robot.joints(), None, idle=self.cfg.masked and not self.early_in_row)
+            job = self.submit(*got, self.robot.joints(), None)
             res, wait = self.collect(job)
             if res.result.pick is None:
                 return self.early_exit(job, res, wait)
@@ -253,13 +252,12 @@ class PickLoop:
         T = self.robot.flange_pose() @ self.camera.T_flange_cam
         return frame, Viewpoint(self.here.index if self.here is not None else -1, T, self.robot.joints())
 
-    def submit(self, frame: Frame | None, view: Viewpoint | None, q_start: F64, busy: F64 | None, idle: bool = False) -> Job:
-        """Hand a frame (or, without one, a motion to plan) to the worker, with the attempts' outcomes so far
-        (`idle`: fewer pose estimates, see cycle)."""
+    def submit(self, frame: Frame | None, view: Viewpoint | None, q_start: F64, busy: F64 | None) -> Job:
+        """Hand a frame (or, without one, a motion to plan) to the worker, with the attempts' outcomes so far."""
         self.seq += 1
         outcomes, self.outcomes = (self.outcomes, []) if frame is not None else ([], self.outcomes)
         job = Job(self.seq, frame, view, np.asarray(q_start, dtype=np.float64), self.views.next(), busy, outcomes,
-                  self.robot.now(), idle=idle)
+                  self.robot.now())
         self.worker.submit(job)
         return job
 
@@ -318,7 +316,11 @@ class PickLoop:
         rec.setdefault("collisions", []).extend(hits)
         if hits or not r.completed:
             what = ", ".join(f"{h['link']}-{h['other']}" for h in hits) or "a contact"
-            self.fault("collision", f"{m.phase}: {what}" + ("" if r.completed else " (the cell stopped the arm)"), collisions=hits)
+            extra: dict[str, Any] = {"collisions": hits}
+            if not r.completed:  # what pushed (parts included), hardest first, and how the fingers stood
+                extra.update(pushed=[_collision(c) for c in sorted(r.collisions, key=lambda c: -c.force)[:4]],
+                             width=self.gripper.width())
+            self.fault("collision", f"{m.phase}: {what}" + ("" if r.completed else " (the cell stopped the arm)"), **extra)
             if not r.completed:
                 raise Halted(m, r)
 
@@ -328,7 +330,6 @@ class PickLoop:
         rec: dict[str, Any] = {
             "kind": "attempt", "iteration": self.iteration, "t_start": self.clock(), "masked": self.cfg.masked,
             "frame_age_s": self.robot.now() - job.submitted, "overlapped": job.busy is not None,
-            "idle": job.idle,
             "viewpoint": job.view.index, "track": plan.track_id, "confidence": pick.confidence, "grasp_id": plan.grasp_id,
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
@@ -420,7 +421,7 @@ class PickLoop:
     def early_exit(self, job: Job, res: JobResult, wait: float) -> None:
         info = res.result.info
         rec: dict[str, Any] = {
-            "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "idle": job.idle, "compute_s": res.compute_s,
+            "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",

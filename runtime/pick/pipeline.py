@@ -83,21 +83,19 @@ class Perception:
 
     def __init__(self, depth: DepthEstimator, segmenter: Segmenter, poses: PoseEstimator, buffer: PoseBuffer,
                  builder: SceneBuilder, static: list[StaticBox], rig: StereoRig, centroid: F64, cfg: Any) -> None:
-        """`cfg`: perception's `rejection` section, the run recipe's `perceive` (max_instances, max_instances_idle) and
+        """`cfg`: perception's `rejection` section, the run recipe's `perceive.max_instances` and
         `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are not offered)."""
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
-        self.max_instances, self.max_instances_idle = int(cfg.max_instances), int(cfg.max_instances_idle)
-        if min(self.max_instances, self.max_instances_idle) < 1:
-            raise ConfigError(f"perceive.max_instances ({self.max_instances}) and max_instances_idle "
-                              f"({self.max_instances_idle}) must be at least 1")
+        self.max_instances = int(cfg.max_instances)
+        if self.max_instances < 1:
+            raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
-                 outcomes: list[tuple[int, str]] = (), idle: bool = False) -> tuple[Scene, dict[str, Any]]:
-        """The scene of one frame; `busy`: the world centroid of the part being picked meanwhile (Pick.centre);
-        `idle`: only max_instances_idle poses are estimated (the loop says when)."""
+                 outcomes: list[tuple[int, str]] = ()) -> tuple[Scene, dict[str, Any]]:
+        """The scene of one frame; `busy`: the world centroid of the part being picked meanwhile (Pick.centre)."""
         info: dict[str, Any] = {}
         tick = time.perf_counter
         t = tick()
@@ -107,8 +105,7 @@ class Perception:
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
         K = self.rig.K_rgb
-        limit = self.max_instances_idle if idle else self.max_instances
-        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:limit]]
+        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:self.max_instances]]
         t, info["segment_s"] = tick(), tick() - t
         est = self.poses.estimate(frame.rgb, depth, K, masks)
         kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep]
@@ -153,7 +150,7 @@ class PickPipeline:
     def __call__(self, job: Job) -> StepResult:
         if job.frame is None:  # a motion only (to the first viewpoint, or out of a fault)
             return StepResult(None, self.move(job.q_start, job.next_view))
-        scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes, job.idle)
+        scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes)
         if job.cancel.is_set():
             return StepResult(None, None, info)
         plan, stats = self.planner.plan(scene, job.q_start)

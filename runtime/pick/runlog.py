@@ -11,7 +11,6 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
   `touches` counts the contacts of robot links with other parts, `touched` names those links per phase;
   `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
-  `idle`: its frame was one the robot waited for and got perceive.max_instances_idle pose estimates (so for early exits);
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate
   tried collided, `blockers` says how many of a sample of them each collision category

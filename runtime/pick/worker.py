@@ -45,7 +45,6 @@ class Job:
     busy: F64 | None = None  # (3,) world centroid of a part being picked meanwhile: it will be gone, not a target
     outcomes: list[tuple[int, str]] = field(default_factory=list)  # (track id, reason) for the pose buffer
     submitted: float = 0.0  # cell clock (s)
-    idle: bool = False  # perceive fewer instances, sooner: the robot waits for it (masked time, no early exit since the last pick)
     cancel: threading.Event = field(default_factory=threading.Event)
 
 

@@ -166,7 +166,7 @@ class SimRobot:
         for k in range(1, len(t)):
             self._hold(q[k], qd[k])
             w.step(1)
-            force = 0.0
+            pushed: dict[tuple[str, str], float] = {}
             for cp in pb.getContactPoints(bodyA=w.robot, physicsClientId=c):
                 if float(cp[8]) > 0.0:
                     continue  # a gap within Bullet's contact margin: near, not touching
@@ -179,8 +179,10 @@ class SimRobot:
                     seen[key] = Collision(time=w.time - t0, link=link, other=other, depth=depth, position=np.array(cp[5]))
                 else:
                     seen[key].depth = max(seen[key].depth, depth)
-                force += float(cp[9])
-            window.append(force)
+                pushed[key] = pushed.get(key, 0.0) + float(cp[9])
+            for key, f in pushed.items():
+                seen[key].force = max(seen[key].force, f)
+            window.append(sum(pushed.values()))
             if sum(window) / window.maxlen > stop:
                 completed = False
                 self._hold(self.joints())

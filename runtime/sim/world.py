@@ -251,6 +251,18 @@ class World:
             if pid is not None and pid not in self._awake:
                 self._wake(pid)
 
+    def _wake_pressed(self, body: int, force: float) -> None:
+        """Wake the frozen parts an awake one presses on harder than `force`: a part a finger pushes slowly into
+        the heap moves its neighbours, not a wall (frozen, they would hold it, and the finger, immovably)."""
+        pushed: dict[int, float] = {}
+        for cp in pb.getContactPoints(bodyA=body, physicsClientId=self.client):
+            pid = self._pid.get(cp[2])
+            if pid is not None and pid not in self._awake:
+                pushed[pid] = pushed.get(pid, 0.0) + float(cp[9])
+        for pid, f in pushed.items():
+            if f > force:
+                self._wake(pid)
+
     def _tick(self) -> None:
         """Wake what motion reaches, remove what left the bin, freeze what has rested long enough."""
         c, ph = self.client, self.cfg.physics
@@ -270,6 +282,7 @@ class World:
         resting = []
         for pid in list(self._awake):
             body = self.parts[pid]
+            self._wake_pressed(body, float(ph.wake_force))
             lin, ang = pb.getBaseVelocity(body, physicsClientId=c)
             speed = float(np.linalg.norm(lin))
             if speed > v_rest or np.linalg.norm(ang) > w_rest:

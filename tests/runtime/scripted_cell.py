@@ -113,6 +113,8 @@ class Robot:
         self.executed.append((self.clock.t, d, ""))
         self.clock.t += d
         hits = [Collision(d / 2, "link4", "bin", 0.002)] if n in self.collide_on else []
+        if halted:  # what the cell stopped on: a finger pressed into a part
+            hits.append(Collision(d, "finger_left", "part:7", 0.001, force=180.0))
         return MotionResult(d, not halted, hits, self.q.copy())
 
 

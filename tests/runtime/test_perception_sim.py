@@ -90,9 +90,9 @@ def test_the_pose_estimator_gets_the_highest_instances_first():
     assert highest_first(masks[:0], depth, K, T_world_cam).tolist() == []
 
 
-def test_a_frame_the_robot_waits_for_gets_fewer_pose_estimates_the_highest_parts(bundle_a):
-    """perceive.max_instances masks reach the pose estimator; with `idle` (nothing overlaps the job) only
-    max_instances_idle of them, the highest parts (camera 1 m up: 8 strips of depth 0.90 .. 0.55 m)."""
+def test_the_highest_parts_get_the_pose_estimates(bundle_a):
+    """perceive.max_instances masks reach the pose estimator, the highest parts first (camera 1 m up: 8 strips
+    of depth 0.90 .. 0.55 m)."""
     from types import SimpleNamespace
 
     from pickalo.runtime.buffer import PoseBuffer
@@ -124,12 +124,10 @@ def test_a_frame_the_robot_waits_for_gets_fewer_pose_estimates_the_highest_parts
     model = PartModel.from_bundle(bundle_a)
     perception = Perception(make_depth_estimator(p.depth), Segmenter(), Estimator(), PoseBuffer(model, p.buffer),
                             SceneBuilder(model, p.scene), [], StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
-                            SimpleNamespace(rejection=p.rejection, max_instances=5, max_instances_idle=2, busy_distance=0.02))
+                            SimpleNamespace(rejection=p.rejection, max_instances=5, busy_distance=0.02))
     T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
     T_world_cam[2, 3] = 1.0
     frame = Frame(np.zeros((h, w, 3), np.uint8), depth, np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8), 0.0)
     _, info = perception.perceive(frame, T_world_cam)
-    _, info_idle = perception.perceive(frame, T_world_cam, idle=True)
     np.testing.assert_array_equal(seen[0], masks[[7, 6, 5, 4, 3]])
-    np.testing.assert_array_equal(seen[1], masks[[7, 6]])
-    assert (info["estimated"], info_idle["estimated"]) == (5, 2)
+    assert info["estimated"] == 5

@@ -44,7 +44,6 @@ def test_masked_time_takes_compute_off_the_critical_path(tmp_path):
     cost = 1.0
     s_on, rec_on, robot_on, _ = run(tmp_path / "on", True, cost)
     s_off, rec_off, robot_off, step_off = run(tmp_path / "off", False, cost)
-    assert not any(j.idle for j in step_off.jobs)  # the ablation changes the schedule only, not the perception
     assert robot_on.waits == pytest.approx([cost])  # the pipeline's first fill
     assert robot_off.waits == pytest.approx([cost] * step_off.frames)
     for rs, masked in ((rec_on, True), (rec_off, False)):
@@ -87,9 +86,6 @@ def test_empty_and_slipping_grasps_retract_and_restart_from_a_fresh_frame(tmp_pa
     told = {t for j in step.jobs for t, why in j.outcomes if why == "grasp_failed"}
     assert failed_tracks <= told
     assert att[2]["track"] > att[1]["track"] + 1  # one job (the cancelled one) in between
-    # The robot stood still for the first job and for each one after a failure: those were `idle` (fewer poses).
-    frames = [j for j in step.jobs if j.frame is not None]
-    assert all(j.idle == (j.busy is None) for j in frames) and sum(j.idle for j in frames) >= 3
     assert s["sr"] == pytest.approx(sum(r["outcome"] == "picked" for r in att) / len(att))
 
 
@@ -99,19 +95,6 @@ def test_early_exit_moves_on_and_counts(tmp_path, masked):
     ee = [r for r in rec if r["kind"] == "early_exit"]
     assert len(ee) == 2 and ee[0]["viewpoint"] != ee[1]["viewpoint"]
     assert s["early_exits"] == 2 and s["eer"] == pytest.approx(2 / (2 + s["attempts"]))
-    # The frame after an early exit gets every pose estimate (the capped set was not enough), until a pick succeeds.
-    frames = [j for j in step.jobs if j.frame is not None]
-    assert [j.idle for j in frames[:5]] == ([True, False, False, False, False] if masked else [False] * 5)
-    assert [r["idle"] for r in ee] == [False, False]
-
-
-def test_a_pick_lifts_the_early_exit_rule_and_a_later_fresh_frame_is_idle_again(tmp_path):
-    # Frames: 1 idle (pick A), 2 overlapped (early exit), 3 and 4 after it (full; 4 plans B), 5 overlapped
-    # during B (plans C), 6 overlapped during C, dropped when C comes up empty, 7 fresh: idle again.
-    s, rec, _, step = run(tmp_path, True, 0.5, early={2, 3}, script=["held", "held", "empty"])
-    assert [r["outcome"] for r in attempts(rec)][:3] == ["picked", "picked", "empty"]
-    frames = [j for j in step.jobs if j.frame is not None]
-    assert [j.idle for j in frames[:7]] == [True, False, False, False, False, False, True]
 
 
 def test_worker_failure_stops_the_robot_at_rest_and_is_logged(tmp_path):
@@ -144,6 +127,9 @@ def test_a_protective_stop_is_backed_out_of_in_a_few_tries_or_stops_the_run(tmp_
     s, rec, robot, _ = run(tmp_path / "out", True, 1.0, robot_kw={"halt_on": {2}, "stuck": 2}, on_fault=go)
     first = attempts(rec)[0]
     assert first["outcome"] == "collision" and "stopped the arm during approach" in first["reason"]
+    stop = next(r for r in rec if r["kind"] == "fault")  # what pushed, and how the fingers stood
+    assert [(p["link"], p["other"], p["force"]) for p in stop["pushed"]] == [("finger_left", "part:7", 180.0)]
+    assert stop["collisions"] == [] and stop["width"] > 0
     assert [d for _, d, _ in robot.executed[3:5]] == [0.05, 0.05]  # two tries stopped at once, the third came out
     assert s["picks"] >= 5 and rec[-1]["reason"].startswith("time") and s["faults"] == {"collision": 1}
     s, rec, robot, _ = run(tmp_path / "stuck", True, 1.0, robot_kw={"halt_on": {2}, "stuck": 3}, on_fault=go)
@@ -270,3 +256,12 @@ def test_an_unreachable_viewpoint_is_skipped_and_none_reachable_stops_the_run(tm
     s, rec, _, _ = run(tmp_path / "none", True, 1.0, unreachable=set(range(len(sc.VIEWS))))
     assert [r["viewpoint"] for r in rec if r["kind"] == "unreachable"] == list(range(len(sc.VIEWS)))
     assert s["attempts"] == 0 and "no collision-free motion to any of the 5 viewpoints" in s["stopped"]
+
+
+def test_early_exits_in_a_row_end_the_run_and_a_pick_between_resets_the_count(tmp_path):
+    """max_early_exits_in_row is 5 (scripted_cell.config): frames 2-5 and 7-10 come up empty, frame 6 plans a
+    pick between them, so no five are in a row; frames 2-6 are five in a row: nothing pickable is left."""
+    s, rec, _, _ = run(tmp_path / "apart", False, 0.5, early={2, 3, 4, 5, 7, 8, 9, 10})
+    assert s["early_exits"] == 8 and rec[-1]["reason"].startswith("time")
+    s, rec, _, _ = run(tmp_path / "row", False, 0.5, early={2, 3, 4, 5, 6})
+    assert s["early_exits"] == 5 and rec[-1]["reason"] == "5 early exits in a row: nothing pickable is left in the bin"

@@ -8,7 +8,7 @@ from omegaconf import OmegaConf
 
 from pickalo.runtime.cell import Gripper, Robot
 from pickalo.runtime.errors import InputError
-from pickalo.runtime.geometry import axis_angle, transform
+from pickalo.runtime.geometry import apply, axis_angle, transform
 from pickalo.runtime.sim.cell import SimCell
 from sim_helpers import joints_for, kinematics, lifted, top_down
 
@@ -86,6 +86,7 @@ def test_a_trajectory_through_the_bin_wall_is_a_collision(recipe, part_a):
         assert not r.completed  # a protective stop
         hits = {(c.link, c.other) for c in r.collisions}
         assert any(other == "bin" for _, other in hits), hits
+        assert max(c.force for c in r.collisions) > recipe.cell.robot.stop_force  # what it stopped on pushed hardest
         assert r.duration < 0.9 * cell.robot.execute(q_in[None]).duration + 1.0  # stopped early
     finally:
         cell.close()
@@ -211,3 +212,35 @@ def test_out_of_range_gripper_and_stop_settings_are_refused(tmp_path, part_a, ba
 
     with pytest.raises(ConfigError, match=bad.split(".")[-1].split("=")[0]):
         SimCell(sim_recipe(tmp_path, bad), part_a, seed=0, parts=0)
+
+
+@pytest.mark.parametrize("wake_force, gives_way", [(5.0, True), (1e9, False)])
+def test_a_part_pushed_slowly_into_a_frozen_neighbour_moves_it(recipe, part_a, wake_force, gives_way):
+    """The fingers push part 1 along the floor at a few cm/s into part 2, all parts frozen at rest, part 1 between
+    two rails (parts 3 and 4) so it cannot turn aside. Too slow to wake part 2 by speed; pressed harder than the
+    recipe's wake_force it wakes and gives way: the fingers push with a few newtons. With the rule off (a huge
+    wake_force) part 2 holds like a wall until part 1, squeezed, jumps out: ~90 N on the fingers (in a heap, a
+    protective stop)."""
+    cfg = OmegaConf.merge(recipe, {"cell": {"physics": {"wake_force": wake_force}}})
+    cell = SimCell(cfg, part_a, seed=0, parts=4)
+    try:
+        w, kin = cell.world, kinematics(cell)
+        B = w.bin.T_world_bin
+        for pid, (x, y) in {1: (0.0, 0.0), 2: (0.052, 0.0), 3: (0.0, 0.031), 4: (0.0, -0.031)}.items():
+            w.place(pid, B @ transform(t=(x, y, THICK / 2 + 0.001)))
+        w.settle(2.0)
+        w.step(60)  # at rest long enough to freeze
+        assert not w._awake
+        before = w.part_pose(2)[:3, 3]
+        z = cell.gripper_model.tip + 0.003  # fingertips 3 mm above the floor
+        line = [top_down(B[:3, 0], apply(B, [x, 0.0, z])) for x in np.linspace(-0.045, -0.010, 8)]
+        q = joints_for(kin, [lifted(line[0], 0.1), *line], cell.robot.joints())
+        cell.robot.reset_joints(q[0])
+        cell.gripper.open(0.0)  # pads together: one paddle (not closed on a part: what it touches is hit, not held)
+        assert cell.robot.execute(q[1:2]).completed  # down behind part 1, touching nothing
+        r = cell.robot.execute(q[2:], speed=0.05)
+        push = max(c.force for c in r.collisions if c.other == "part:1")
+        assert r.completed and np.linalg.norm(w.part_pose(2)[:3, 3] - before) > 0.01
+        assert (push < 30.0) == gives_way, push
+    finally:
+        cell.close()
