@@ -151,6 +151,9 @@ class _View:
         sink = body.held_tolerance + (body.static_clearance if category == "static" else 0.0)
         for k in np.flatnonzero(self.kind == HELD):  # a grasped part rests on things: let it touch them
             self.data.collisionRequests[int(k)].security_margin = -sink
+        if category != "static":  # the gripper keeps its clearance from the parts around the one it grasps
+            for k in np.flatnonzero((self.kind == FINGER) | (self.kind == BODY)):
+                self.data.collisionRequests[int(k)].security_margin = body.part_clearance
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
         self.active = np.ones(len(self.kind), bool)
@@ -204,6 +207,7 @@ class _Body:
         self.self_pairs: list[tuple[int, int]] = []
         self.held_tolerance = 0.0
         self.static_clearance = 0.0  # how much the static boxes were grown by (the held part does not keep it)
+        self.part_clearance = 0.0  # how far the gripper keeps from targets and voxels (coal's security margin)
         self.views: dict[str, _View | None] = {c: None for c in CATEGORIES}
         self.placements: dict[int, pin.SE3] = {}  # moving-piece placements that differ from robot_geom
 
@@ -241,16 +245,18 @@ class CollisionWorld:
 
     def __init__(self, kin: Kinematics, gripper: Gripper, part_mesh: tuple[np.ndarray, np.ndarray] | None = None,
                  corridor: float = 0.0, home: np.ndarray | None = None, held_tolerance: float = 0.0,
-                 static_clearance: float = 0.0):
+                 static_clearance: float = 0.0, part_clearance: float = 0.0):
         """`part_mesh`: (vertices, faces) of the part, object frame; `corridor`: length of the free
         gripper's approach sweep; `home`: a configuration known to be free, whose arm
         self-contacts are artefacts of the simplified shapes and are not checked;
         `held_tolerance`: how far (m) a held part may sink into what it touches (coal allows a
         negative margin for convex shapes only, so the held part is its convex hull);
         `static_clearance`: how far (m) the arm and gripper keep from the static boxes (each is
-        grown by it; a held part still rests on them within `held_tolerance`)."""
-        if static_clearance < 0 or held_tolerance < 0:
-            raise ConfigError(f"static_clearance and held_tolerance are distances >= 0, got {static_clearance}, {held_tolerance}")
+        grown by it; a held part still rests on them within `held_tolerance`); `part_clearance`: how far (m) the
+        gripper keeps from targets and voxels (the grasp target between its fingers aside)."""
+        if min(static_clearance, held_tolerance, part_clearance) < 0:
+            raise ConfigError(f"static_clearance, held_tolerance and part_clearance are distances >= 0, got "
+                              f"{static_clearance}, {held_tolerance}, {part_clearance}")
         self.kin, self.gripper = kin, gripper
         self.part = None if part_mesh is None else coal_mesh(*part_mesh)
         self.part_vertices = np.zeros((0, 3)) if part_mesh is None else np.asarray(part_mesh[0], dtype=np.float64)
@@ -276,6 +282,7 @@ class CollisionWorld:
         self._arm.self_pairs = self._self_pairs(geom, home)
         self.static_clearance = float(static_clearance)
         self._arm.held_tolerance, self._arm.static_clearance = float(held_tolerance), self.static_clearance
+        self._arm.part_clearance = float(part_clearance)
 
         # The free gripper: a free-flyer joint at the TCP carrying the pieces and the corridor.
         free = pin.Model()
@@ -289,10 +296,19 @@ class CollisionWorld:
             fkinds.append(CORRIDOR if p.name.startswith("corridor") else FINGER if p.side else BODY)
             self._free_pieces.append((gid, p))
         self._free = _Body(free, fgeom, fkinds)
+        self._free.part_clearance = float(part_clearance)
         self._static_key: tuple | None = None
         self._capacity = 0  # target slots in the views
         self._voxels = None
         self.set_scene([])
+
+    @classmethod
+    def from_recipe(cls, kin: Kinematics, gripper: Gripper, part_mesh: tuple[np.ndarray, np.ndarray], grasp: Any,
+                    home: np.ndarray) -> CollisionWorld:
+        """The planner's world from the planning recipe's `grasp` section (pre_grasp is the corridor's length)."""
+        g = to_plain(grasp)
+        return cls(kin, gripper, part_mesh, float(g["pre_grasp"]), np.asarray(home, dtype=np.float64), float(g["held_tolerance"]),
+                   float(g["static_clearance"]), float(g["part_clearance"]))
 
     def _self_pairs(self, geom: pin.GeometryModel, home: np.ndarray | None) -> list[tuple[int, int]]:
         """Arm self-collision pairs: pieces two or more joints apart, not in contact at home."""

@@ -260,8 +260,7 @@ class GraspPlanner:
         g = to_plain(planning)["grasp"]
         kin = Kinematics.from_recipes(robot, gripper, planning)
         mesh = bundle.mesh
-        world = CollisionWorld(kin, gripper, (mesh.vertices, mesh.faces), float(g["pre_grasp"]),
-                               np.asarray(robot["home"], dtype=np.float64), float(g["held_tolerance"]), float(g["static_clearance"]))
+        world = CollisionWorld.from_recipe(kin, gripper, (mesh.vertices, mesh.faces), g, robot["home"])
         static, T_world_bin, rim_z = cell_geometry(cell)
         world.set_scene(static)
         cand = Candidates.from_bundle(bundle, math.radians(float(to_plain(planning)["ranking"]["symmetry_step_deg"])))

@@ -4,8 +4,10 @@
 - static objects: boxes (bin walls and floor, table) from the cell's calibration / recipe;
 - occupied voxels: depth points (every `stride`-th pixel) that neither a target nor a static
   box explains (farther than `explained` from their surfaces), voxelised at `voxel`, voxels
-  with fewer than `min_points_per_voxel` points dropped as noise, as a coal octree (the one
-  collision library of the planner).
+  with fewer than `min_points_per_voxel` points dropped as noise, and each kept voxel carried
+  `behind` further along its camera ray (a seen surface has matter behind it: a finger passing
+  beside a part seen only from above meets its sides), as a coal octree (the one collision
+  library of the planner).
 A GLB snapshot shows the three layers in one file.
 """
 
@@ -147,5 +149,12 @@ class SceneBuilder:
             keys, counts = np.unique(flat, return_counts=True)
             cells = np.stack(np.unravel_index(keys[counts >= self.cfg.min_points_per_voxel], span), axis=1) + lo
         centres = (cells + 0.5) * res
+        if float(self.cfg.behind) > 0 and len(centres):
+            ray = centres - T_world_cam[:3, 3]
+            ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+            steps = res * np.arange(1, int(np.ceil(float(self.cfg.behind) / res - 1e-9)) + 1)
+            deeper = centres[:, None, :] + ray[:, None, :] * steps[None, :, None]
+            cells = np.unique(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / res).astype(np.int64), axis=0)
+            centres = (cells + 0.5) * res
         octree = coal.makeOctree(centres, res) if len(centres) else None
         return Scene(list(targets), list(static), centres, res, octree)

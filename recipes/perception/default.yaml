@@ -86,3 +86,4 @@ scene:
   stride: 3              # px; depth subsampling for the occupied voxels (3 px ~ 2 mm at 0.45 m)
   explained: 0.004       # m; points this close to a target or static surface are explained
   min_points_per_voxel: 2  # fewer depth points: not occupied (noise)
+  behind: 0.0            # m: each occupied voxel also fills this much behind it along the camera ray (0: surfaces only)

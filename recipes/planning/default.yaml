@@ -36,6 +36,7 @@ grasp:
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
+  part_clearance: 0.0      # m the gripper keeps, in stage 1, from the targets and voxels around the part it grasps
   static_clearance: 0.001  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): plans
                            #   grazed the bin by 0.01 mm (the simulator's shapes are not the planner's); 2 mm may cost
                            #   early exits (mixed evidence), 1 mm covers the grazes. A real cell sets its bin

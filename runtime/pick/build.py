@@ -146,8 +146,7 @@ def build(cfg: Any) -> Run:
         grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
         kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
         home = np.asarray(cfg.robot.home, dtype=np.float64)
-        world = CollisionWorld(kin, grip, (model.mesh.vertices, model.mesh.faces), float(cfg.planning.grasp.pre_grasp), home,
-                               float(cfg.planning.grasp.held_tolerance), float(cfg.planning.grasp.static_clearance))
+        world = CollisionWorld.from_recipe(kin, grip, (model.mesh.vertices, model.mesh.faces), cfg.planning.grasp, home)
         candidates = Candidates.from_bundle(bundle, np.deg2rad(float(cfg.planning.ranking.symmetry_step_deg)))
         planner = GraspPlanner(kin, world, grip, candidates, model.centroid, T_world_bin, rim_z, GraspPlanner.place_pose(cfg.planning),
                                cfg.planning, np.asarray(cfg.robot.speed, dtype=np.float64),

@@ -73,8 +73,7 @@ def make_cell(planning=None, grasps=None, symmetry: SymmetryGroup = CYLINDER, de
     kin = Kinematics.from_recipes(robot, gripper, planning)
     home = np.array(robot.home, dtype=float)
     mesh = part_mesh()
-    world = CollisionWorld(kin, gripper, (mesh.vertices, mesh.faces), planning.grasp.pre_grasp, home, planning.grasp.held_tolerance,
-                           planning.grasp.static_clearance)
+    world = CollisionWorld.from_recipe(kin, gripper, (mesh.vertices, mesh.faces), planning.grasp, home)
     static, T_world_bin, rim_z = cell_geometry(cell)
     T, w, ids = cylinder_grasps() if grasps is None else grasps
     cand = Candidates.build(T, w, ids, np.zeros(len(ids)) if depth is None else depth, symmetry, np.deg2rad(planning.ranking.symmetry_step_deg))

@@ -62,6 +62,24 @@ def test_voxels_hold_only_the_unknown_object(world, tmp_path):
     assert d.max() < cfg.voxel * 1.5
 
 
+def test_voxels_reach_behind_a_seen_surface_along_the_rays(world):
+    """With `behind`, the ball's voxels go on into it along the camera rays (its seen cap is solid that deep),
+    and no farther: none lies deeper under the surface than `behind` and a voxel."""
+    from omegaconf import OmegaConf
+
+    model, scene, v = world
+    targets = [Target(i, T) for i, T in enumerate(scene.poses)]
+    flat = sb.perception_cfg().scene
+    deep = OmegaConf.merge(flat, {"behind": 0.01})
+    built = {c.behind: SceneBuilder(model, c).build(v.depth, v.K, v.T_world_cam, targets, sb.static_boxes()) for c in (flat, deep)}
+    _, T_ball = scene.distractors[0]
+    under = {b: 0.015 - np.linalg.norm(s.voxels - T_ball[:3, 3], axis=1) for b, s in built.items()}  # depth under the surface
+    assert len(built[0.01].voxels) > 1.5 * len(built[0.0].voxels)
+    assert under[0.0].max() < 1.5 * flat.voxel and under[0.01].max() > 0.008
+    assert under[0.01].max() < 0.01 + 1.5 * flat.voxel
+    assert occupied(built[0.01], built[0.0].voxels).all()  # the surface voxels stay
+
+
 def test_without_unknown_objects_there_are_no_voxels(world):
     model, scene, v = world
     cfg = sb.perception_cfg().scene

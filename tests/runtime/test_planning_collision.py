@@ -145,3 +145,34 @@ def test_the_arm_and_gripper_keep_the_static_clearance(cell):
         assert {b for _, b in w.gripper_contacts(T, ["static"])} == ({"bin_floor"} if hits else set())
     with pytest.raises(ConfigError, match="static_clearance"):
         type(w)(kin, cell.gripper, static_clearance=-0.001)
+
+
+def test_the_gripper_keeps_the_part_clearance_from_targets_and_voxels(cell):
+    """A target (the test cylinder, upright) or a voxel beside the right finger's outer face: half the recipe's
+    part_clearance away it collides, 1.5 times away it does not, for the free gripper and for the arm. Stage 1's
+    checks only: the clearance is a margin of the gripper's pieces against those two categories, so the static
+    cell keeps its own."""
+    from planning_cell import LENGTH, RADIUS, part_mesh
+
+    from pickalo.runtime.collision import CollisionWorld
+
+    clearance = 0.003
+    mesh = part_mesh()
+    w = CollisionWorld(cell.kin, cell.gripper, (mesh.vertices, mesh.faces), 0.05, cell.home, 0.003, 0.001, clearance)
+    down = np.diag([1.0, -1.0, -1.0])
+    T = cell.T_world_bin @ transform(down, (0.0, 0.0, 0.25))  # in free air over the bin, closing along the bin's x
+    opening = 0.04
+    w.set_opening(opening)
+    outer = opening / 2 + cell.gripper.pad_size[0] + cell.gripper.finger_size[0]  # the right finger's outer face (TCP x)
+    q = cell.kin.ik(T, cell.home)
+    for gap, hits in ((clearance / 2, True), (1.5 * clearance, False)):
+        beside = T @ transform(t=(outer + gap + RADIUS, 0.0, 0.0))  # the cylinder's axis along the approach
+        w.set_scene(cell.static, (beside @ transform(t=(0.0, 0.0, -LENGTH / 2 + 0.01)))[None])
+        assert (w.gripper_collides(T, ["targets"]), w.robot_collides(q, ["targets"])) == (hits, hits), gap
+        assert not w.gripper_collides(T, ["static", "voxels"])
+        size = 0.001  # a fine grid: the voxel sits within 0.5 mm of where it is asked for
+        centre = (T @ np.array([outer + gap + size / 2, 0.0, 0.0, 1.0]))[:3]
+        w.set_scene(cell.static, None, octree(centre[None], size))
+        assert (w.gripper_collides(T, ["voxels"]), w.robot_collides(q, ["voxels"])) == (hits, hits), gap
+    with pytest.raises(ConfigError, match="part_clearance"):
+        CollisionWorld(cell.kin, cell.gripper, part_clearance=-0.001)
