@@ -59,9 +59,10 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   cartesian_tolerance: 0.001 # m, the straight approach: joint segments stay this close to the line
   lift_tolerance: 0.005    # m, the same for the lift (the part rises in free space above its place)
   same_branch: 0.05        # rad, the approach must end this close to the stage-1 grasp joints (no branch flip)
-  approach_speed: 0.35     # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
-                           #   x 0.35^2, so at 10 rad/s^2 the approach is as gentle as 0.5 was at 5; 0.5 at 10 rad/s^2
-                           #   rammed parts into the heap: 4 protective stops in ~50 simulated minutes)
+  approach_speed: 0.5      # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
+                           #   x 0.5^2). 0.35 took 0.72 s for 5 cm, 0.5 takes 0.50 s; 0.5 once rammed parts into the heap
+                           #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way
+                           #   (cell physics.wake_force); since, none in 6 oracle minutes (part B, full bin)
   lift_speed: 1.0          # ... and for the lift out of it
   relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched)
 

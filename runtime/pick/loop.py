@@ -347,7 +347,11 @@ class PickLoop:
         except Halted as h:
             outcome, reason = "collision", f"the cell stopped the arm during {h.motion.phase}"
             rec.update(outcome=outcome, reason=reason)
-            self.recover(h, rec)
+            try:
+                self.recover(h, rec)
+            except Stop:  # the arm could not back out: the attempt is logged before the run ends
+                self.finish(rec, plan.track_id)
+                raise
         except Stop as e:  # a collision the recipe stops on
             rec.update(outcome="collision", reason=str(e))
             self.finish(rec, plan.track_id)

@@ -135,6 +135,7 @@ def test_a_protective_stop_is_backed_out_of_in_a_few_tries_or_stops_the_run(tmp_
     assert s["picks"] >= 5 and rec[-1]["reason"].startswith("time") and s["faults"] == {"collision": 1}
     s, rec, robot, _ = run(tmp_path / "stuck", True, 1.0, robot_kw={"halt_on": {2}, "stuck": 3}, on_fault=go)
     assert rec[-1]["reason"] == "the arm could not back out of a collision in 3 tries"
+    assert [r["outcome"] for r in attempts(rec)] == ["collision"]  # the attempt is in the log all the same
     assert len(robot.executed) == 6 and s["picks"] == 0
 
 
