@@ -400,8 +400,8 @@ class PickLoop:
             if slip:
                 outcome, reason = slip, f"the fingers moved at {v * 1e3:.2f} mm/s during the {phase.replace('to_place', 'transport')}"
         self.phase = "release"
-        t = self.clock()  # let go on the way: the part drops within the fingers' first millimetres, the arm barely started
-        self.gripper.open(max(self.gripper.width(), plan.width) + self.cfg.release_margin, wait=False)
+        t = self.clock()
+        self.gripper.open(max(self.gripper.width(), plan.width) + self.cfg.release_margin)
         rec["phases"]["release"] = [t, self.clock()]
         self.move(pick.to_view if "to_place" in rec["phases"] else pick.retreat, rec)
         self.here = pick.view

@@ -31,8 +31,8 @@ from pickalo.runtime.viewpoints import Viewpoint
 ROBOT = OmegaConf.load(RECIPES / "robot" / "ur5e.yaml")
 VMAX, AMAX = np.array(ROBOT.speed, dtype=float), np.array(ROBOT.acceleration, dtype=float)
 HOME = np.array(ROBOT.home, dtype=float)
-CLOSE_S, OPEN_S = 0.4, 0.3  # s the scripted gripper takes (it opens twice a pick, both times while the arm moves: to
-# the plan's opening on the way to the pre-grasp, and to release on the way to the next viewpoint)
+CLOSE_S, OPEN_S = 0.4, 0.3  # s the scripted gripper takes (it opens twice a pick: to the plan's opening while the
+# arm moves to the pre-grasp, and to release)
 WIDTH = 0.024  # m, the scripted part
 PRE, GRASP, PLACE = HOME + [0.3, 0.2, 0.1, 0, 0, 0.5], HOME + [0.3, 0.35, 0.05, 0, 0, 0.5], HOME + [-1.2, 0, 0, 0, 0, 0]
 VIEWS = [Viewpoint(i, np.eye(4), HOME + [0.15 * (i - 2), 0.0, 0.0, 0.0, 0.0, 0.0]) for i in range(5)]

@@ -56,8 +56,7 @@ def test_masked_time_takes_compute_off_the_critical_path(tmp_path):
             # The fingers open to the plan's width during the (longer) move to the pre-grasp.
             to_pre = r["phases"]["to_pregrasp"]
             assert to_pre[1] - to_pre[0] > sc.OPEN_S and r["phases"]["open"][1] == r["phases"]["open"][0]
-            assert r["t"] - r["t_start"] == pytest.approx(r["motion_s"] + sc.CLOSE_S, abs=1e-9)  # both openings overlap motions
-            assert r["phases"]["release"][1] == r["phases"]["release"][0]
+            assert r["t"] - r["t_start"] == pytest.approx(r["motion_s"] + sc.CLOSE_S + sc.OPEN_S, abs=1e-9)
     # Same motions, less waiting: more picks in the same simulated minute.
     assert s_on["picks"] > s_off["picks"]
     assert s_on["robot_wait_s"] == pytest.approx(cost)
