@@ -8,7 +8,9 @@ takes the time the UR5e's limits allow and a held part rides along under frictio
 Contacts of any robot link during a motion are collision events; contacts pushing harder
 than `stop_force` in all, on average over `stop_window`, halt the arm like a UR protective
 stop (whose force limit has a detection time: a one-step impulse of a finger brushing a part
-is not a stop).
+is not a stop). A part touching nothing but the robot (carried, or caught on a finger) does
+not count towards it: its push is internal to what the arm moves, as a UR's own estimate of
+the external force would have it.
 """
 
 from __future__ import annotations
@@ -133,6 +135,12 @@ class SimRobot:
             positionGains=[float(cfg.position_gain)] * 6, velocityGains=[float(cfg.velocity_gain)] * 6,
             physicsClientId=self.world.client)
 
+    def _carried(self, body: int) -> bool:
+        """A part touching nothing but the robot rides on it (held, or caught on a finger): what it presses on
+        the arm is its own weight and inertia, internal to what the arm moves, not a force a UR's limit sees."""
+        return all(cp[2] == self.world.robot or float(cp[8]) > 0.0
+                   for cp in pb.getContactPoints(bodyA=body, physicsClientId=self.world.client))
+
     # -- the Robot protocol -------------------------------------------------------------
     def joints(self) -> F64:
         states = pb.getJointStates(self.world.robot, self.arm, physicsClientId=self.world.client)
@@ -167,6 +175,7 @@ class SimRobot:
             self._hold(q[k], qd[k])
             w.step(1)
             pushed: dict[tuple[str, str], float] = {}
+            bodies: dict[tuple[str, str], int] = {}
             for cp in pb.getContactPoints(bodyA=w.robot, physicsClientId=c):
                 if float(cp[8]) > 0.0:
                     continue  # a gap within Bullet's contact margin: near, not touching
@@ -180,9 +189,13 @@ class SimRobot:
                 else:
                     seen[key].depth = max(seen[key].depth, depth)
                 pushed[key] = pushed.get(key, 0.0) + float(cp[9])
+                bodies[key] = int(cp[2])
+            external = 0.0
             for key, f in pushed.items():
                 seen[key].force = max(seen[key].force, f)
-            window.append(sum(pushed.values()))
+                if not (key[1].startswith("part:") and self._carried(bodies[key])):
+                    external += f
+            window.append(external)
             if sum(window) / window.maxlen > stop:
                 completed = False
                 self._hold(self.joints())

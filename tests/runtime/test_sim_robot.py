@@ -244,3 +244,35 @@ def test_a_part_pushed_slowly_into_a_frozen_neighbour_moves_it(recipe, part_a, w
         assert (push < 30.0) == gives_way, push
     finally:
         cell.close()
+
+
+def test_a_part_touching_nothing_but_the_fingers_is_carried_not_hit(recipe, part_a):
+    """Part A (30 mm across) caught between fingers held open at 24 mm, touching nothing else (no gravity: it
+    floats where it is put): it rides on the arm, and what it presses on the fingers is not counted towards a
+    protective stop (counted, a part caught on a finger stopped runs at the tray, every try to back out stopped
+    again); the arm carries it off. Put down on the bin floor beside the fingers, it is not carried."""
+    import pybullet as pb
+
+    cell = SimCell(recipe, part_a, seed=0, parts=1)
+    try:
+        w, kin = cell.world, kinematics(cell)
+        B = w.bin.T_world_bin
+        T = top_down(B[:3, 1], apply(B, [0.0, 0.0, 0.15]))  # closing across the part's 30 mm (its y)
+        q_air = joints_for(kin, [T], cell.robot.joints())[0]
+        cell.robot.reset_joints(q_air)
+        pb.setGravity(0, 0, 0, physicsClientId=w.client)
+        cell.gripper.open(0.024)
+        w.place(1, T @ transform(axis_angle([0, 0, 1], np.pi / 2)))  # its 30 mm side along the closing axis
+        w.step(2)
+        body = w.parts[1]
+        touching = {cp[2] for cp in pb.getContactPoints(bodyA=body, physicsClientId=w.client) if cp[8] <= 0}
+        assert touching == {w.robot} and cell.robot._carried(body)
+        r = cell.robot.execute((q_air + np.array([0.3, 0, 0, 0, 0, 0]))[None])
+        assert r.completed and any(c.other == "part:1" for c in r.collisions)
+        tcp = cell.robot.flange_pose() @ cell.gripper_model.T_flange_tcp
+        assert np.linalg.norm(w.part_pose(1)[:3, 3] - tcp[:3, 3]) < 0.02  # carried along
+        w.place(1, B @ transform(t=(0.1, 0.0, THICK / 2 - 0.0005)))  # on the floor (0.5 mm into it)
+        w.step(2)
+        assert not cell.robot._carried(w.parts[1])
+    finally:
+        cell.close()
