@@ -86,4 +86,6 @@ scene:
   stride: 3              # px; depth subsampling for the occupied voxels (3 px ~ 2 mm at 0.45 m)
   explained: 0.004       # m; points this close to a target or static surface are explained
   min_points_per_voxel: 2  # fewer depth points: not occupied (noise)
-  behind: 0.0            # m: each occupied voxel also fills this much behind it along the camera ray (0: surfaces only)
+  behind: 0.0            # m: each occupied voxel also fills this much behind it along the camera ray (0: surfaces only).
+                         #   0.01 with planning.grasp.part_clearance 0.002: 2.5x the voxels, and in a thin bin's first
+                         #   2 minutes 17 picks and 5 early exits against 23 and 1 (part B, oracle)

@@ -36,7 +36,10 @@ grasp:
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
   held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
-  part_clearance: 0.0      # m the gripper keeps, in stage 1, from the targets and voxels around the part it grasps
+  part_clearance: 0.0      # m the gripper keeps, in stage 1, from the targets and voxels around the part it grasps. The
+                           #   approach's protective stops are parts hidden from the view (not in the model: 4 of 5 overlapped
+                           #   the planned gripper already), which a margin does not find; 0.002 cost early exits
+                           #   (see perception.scene.behind)
   static_clearance: 0.001  # m the arm and gripper keep from the bin, table and tray (their boxes grown by it): plans
                            #   grazed the bin by 0.01 mm (the simulator's shapes are not the planner's); 2 mm may cost
                            #   early exits (mixed evidence), 1 mm covers the grazes. A real cell sets its bin
@@ -62,7 +65,7 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   approach_speed: 0.5      # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
                            #   x 0.5^2). 0.35 took 0.72 s for 5 cm, 0.5 takes 0.50 s; 0.5 once rammed parts into the heap
                            #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way
-                           #   (cell physics.wake_force); since, none in 6 oracle minutes (part B, full bin)
+                           #   (cell physics.wake_force); since, none in 10 oracle minutes (part B, full bin: 737 -> 780 MPPH)
   lift_speed: 1.0          # ... and for the lift out of it
   relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched)
 
