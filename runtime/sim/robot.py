@@ -190,12 +190,11 @@ class SimRobot:
                     seen[key].depth = max(seen[key].depth, depth)
                 pushed[key] = pushed.get(key, 0.0) + float(cp[9])
                 bodies[key] = int(cp[2])
-            external = 0.0
+            parts = {b for key, b in bodies.items() if key[1].startswith("part:")}
+            carried = {b for b in parts if self._carried(b)}  # one query a part, however many links it touches
             for key, f in pushed.items():
                 seen[key].force = max(seen[key].force, f)
-                if not (key[1].startswith("part:") and self._carried(bodies[key])):
-                    external += f
-            window.append(external)
+            window.append(sum(f for key, f in pushed.items() if bodies[key] not in carried))
             if sum(window) / window.maxlen > stop:
                 completed = False
                 self._hold(self.joints())
