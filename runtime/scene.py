@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from pickalo.runtime.config import namespace
+from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64, apply, inverse
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import image_pixels, pixel_rays
@@ -91,6 +92,8 @@ class SceneBuilder:
 
     def __init__(self, model: PartModel, cfg: Any) -> None:
         cfg = namespace(cfg)
+        if not float(cfg.behind) >= 0:
+            raise ConfigError(f"perception recipe scene.behind is a distance (m) >= 0, got {cfg.behind}")
         self.model, self.cfg = model, cfg
         pts, _ = model.surface_samples(6000, seed=7)
         self._tree = cKDTree(pts)

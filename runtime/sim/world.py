@@ -63,6 +63,8 @@ class World:
     """One pybullet simulation of the cell. `cfg` is the cell recipe (recipes/cell/sim.yaml)."""
 
     def __init__(self, cfg: Any, mesh, mass: float, robot_urdf: Path | None = None, cache_dir: Path | None = None) -> None:
+        if not float(cfg.physics.wake_force) >= 0:
+            raise ConfigError(f"cell recipe physics.wake_force is a force (N) >= 0, got {cfg.physics.wake_force}")
         self.cfg = cfg
         self.mesh = mesh
         self.mass = float(mass)

@@ -111,3 +111,12 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
     assert {f"target_{i}" for i in range(len(targets))} <= names
     assert "static_floor" in names and "voxels" in names
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_negative_behind_is_refused(world):
+    from omegaconf import OmegaConf
+
+    from pickalo.runtime.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="scene.behind"):
+        SceneBuilder(world[0], OmegaConf.merge(sb.perception_cfg().scene, {"behind": -0.01}))
