@@ -5,7 +5,8 @@
 - occupied voxels: depth points (every `stride`-th pixel; holes inside parts seen by the
   segmenter that are no target filled from their own nearest depth) that neither a target nor a static
   box explains (farther than `explained` from their surfaces), voxelised at `voxel`, voxels
-  with fewer than `min_points_per_voxel` points dropped as noise, and each kept voxel carried
+  with fewer than `min_points_per_voxel` points dropped as noise, each kept voxel solid as the
+  `cube` around its points' mean (the surface, averaged: not the whole voxel), carried
   `behind` further along its camera ray (a seen surface has matter behind it: a finger passing
   beside a part seen only from above meets its sides), plus what the cell found occupied (the
   fingers' way on from a stopped approach), as a coal octree (the one collision library of the
@@ -119,6 +120,8 @@ class SceneBuilder:
             raise ConfigError(f"perception recipe scene.stop_memory_s is seconds >= 0, got {cfg.stop_memory_s}")
         if not 0 <= float(cfg.fill_below) <= 1:
             raise ConfigError(f"perception recipe scene.fill_below is a fraction of a mask's pixels in [0, 1], got {cfg.fill_below}")
+        if not 0 < float(cfg.cube) <= float(cfg.voxel):
+            raise ConfigError(f"perception recipe scene.cube is a side (m) in (0, scene.voxel = {cfg.voxel}], got {cfg.cube}")
         if int(cfg.fill_radius) < 0:
             raise ConfigError(f"perception recipe scene.fill_radius is pixels >= 0, got {cfg.fill_radius}")
         self.model, self.cfg = model, cfg
@@ -185,27 +188,29 @@ class SceneBuilder:
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
-        res = float(self.cfg.voxel)
+        res, cube = float(self.cfg.voxel), float(self.cfg.cube)
         if fill is not None:
             depth = fill_within(depth, fill, int(self.cfg.fill_radius))
         P = self.world_points(depth, K, T_world_cam)
         rest = P[~self.explained(P, targets, static)]
         cells = np.floor(rest / res).astype(np.int64)
+        solid = np.zeros((0, 3), np.int64)  # occupied cubes (side `cube`), as integer grid cells
         if len(cells):
             lo = cells.min(axis=0)
             span = cells.max(axis=0) - lo + 1
             flat = np.ravel_multi_index((cells - lo).T, span)  # one int per voxel: a fast 1-D unique
-            keys, counts = np.unique(flat, return_counts=True)
-            cells = np.stack(np.unravel_index(keys[counts >= self.cfg.min_points_per_voxel], span), axis=1) + lo
+            _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+            means = np.stack([np.bincount(inv, rest[:, i]) for i in range(3)], axis=1) / counts[:, None]
+            # a voxel's points averaged: the surface within the depth noise / sqrt(n), not the voxel's whole extent
+            solid = np.floor(means[counts >= self.cfg.min_points_per_voxel] / cube).astype(np.int64)
         if occupied is not None and len(occupied):  # known, not measured: no noise to filter
-            cells = np.unique(np.vstack([cells, np.floor(np.asarray(occupied) / res).astype(np.int64)]), axis=0)
-        centres = (cells + 0.5) * res
+            solid = np.vstack([solid, np.floor(np.asarray(occupied) / cube).astype(np.int64)])
+        centres = (np.unique(solid, axis=0) + 0.5) * cube
         if float(self.cfg.behind) > 0 and len(centres):
             ray = centres - T_world_cam[:3, 3]
             ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-            steps = res * np.arange(1, int(np.ceil(float(self.cfg.behind) / res - 1e-9)) + 1)
+            steps = cube * np.arange(1, int(np.ceil(float(self.cfg.behind) / cube - 1e-9)) + 1)
             deeper = centres[:, None, :] + ray[:, None, :] * steps[None, :, None]
-            cells = np.unique(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / res).astype(np.int64), axis=0)
-            centres = (cells + 0.5) * res
-        octree = coal.makeOctree(centres, res) if len(centres) else None
-        return Scene(list(targets), list(static), centres, res, octree)
+            centres = (np.unique(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / cube).astype(np.int64), axis=0) + 0.5) * cube
+        octree = coal.makeOctree(centres, cube) if len(centres) else None
+        return Scene(list(targets), list(static), centres, cube, octree)

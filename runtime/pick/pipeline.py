@@ -96,8 +96,8 @@ class Perception:
 
     def remember(self, points: F64, t: float) -> None:
         """Points the cell found occupied at cell time t (a stopped approach): in the scene for scene.stop_memory_s,
-        kept as the centres of the voxels they fill (thousands, not the ~10^5 sampled points, for every later view)."""
-        res = float(self.builder.cfg.voxel)
+        kept as the centres of the scene's cubes they fill (thousands, not the ~10^5 sampled points, for every later view)."""
+        res = float(self.builder.cfg.cube)
         cells = np.unique(np.floor(np.asarray(points, dtype=np.float64).reshape(-1, 3) / res).astype(np.int64), axis=0)
         self.stopped.append(((cells + 0.5) * res, float(t)))
 
@@ -168,7 +168,7 @@ class PickPipeline:
     def __call__(self, job: Job) -> StepResult:
         if job.frame is None:  # a motion only (to the first viewpoint, or out of a fault)
             return StepResult(None, self.move(job.q_start, job.next_view))
-        step = float(self.perception.builder.cfg.voxel) / 2
+        step = float(self.perception.builder.cfg.cube) / 2
         for b in job.stops:  # what stopped the fingers lies in their way on: occupied, seen or not
             self.perception.remember(self.planner.swept_fingers(b.q, b.T_world_tcp, b.opening, step), b.t)
         scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes)

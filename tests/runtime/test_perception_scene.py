@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import synthetic_bin as sb
 import trimesh
+from scipy.spatial import cKDTree
 
 from pickalo.runtime.geometry import apply, transform
 from pickalo.runtime.render import SceneCaster, image_pixels, pixel_rays
@@ -45,7 +46,7 @@ def test_voxels_hold_only_the_unknown_object(world, tmp_path):
     cfg = sb.perception_cfg().scene
     targets = [Target(i, T) for i, T in enumerate(scene.poses)]
     built = SceneBuilder(model, cfg).build(v.depth, v.K, v.T_world_cam, targets, sb.static_boxes())
-    assert isinstance(built.octree, coal.OcTree) and built.octree.getResolution() == pytest.approx(cfg.voxel)
+    assert isinstance(built.octree, coal.OcTree) and built.octree.getResolution() == pytest.approx(cfg.cube)
     boxes = np.asarray(built.octree.toBoxes())
     assert len(boxes) == len(built.voxels)
     pts, uv = depth_points(v, int(cfg.stride))
@@ -55,11 +56,15 @@ def test_voxels_hold_only_the_unknown_object(world, tmp_path):
     ball = hit == len(meshes) - 1
     inside = occupied(built, pts)
     assert not inside[~ball].any(), f"{inside[~ball].sum()} points of the parts or the bin are in occupied voxels"
-    assert inside[ball].mean() > 0.9, "the unknown object must be in the voxels"
-    # every occupied voxel lies within a voxel of the ball's surface
+    # the unknown object is covered: each of its points has a cube within its voxel
+    near = cKDTree(built.voxels).query(pts[ball])[0]
+    assert (near < cfg.voxel).mean() > 0.9, "the unknown object must be in the voxels"
+    # the cubes sit on the ball's surface, much nearer to it than the voxel grid's cells the points fall in
     _, T_ball = scene.distractors[0]
     d = np.abs(np.linalg.norm(built.voxels - T_ball[:3, 3], axis=1) - 0.015)
-    assert d.max() < cfg.voxel * 1.5
+    cells = (np.unique(np.floor(pts[ball] / cfg.voxel), axis=0) + 0.5) * cfg.voxel
+    d_cells = np.abs(np.linalg.norm(cells - T_ball[:3, 3], axis=1) - 0.015)
+    assert d.max() < cfg.cube * 1.5 and np.median(d) < 0.6 * np.median(d_cells), (np.median(d), np.median(d_cells))
 
 
 def test_voxels_reach_behind_a_seen_surface_along_the_rays(world):
@@ -75,8 +80,8 @@ def test_voxels_reach_behind_a_seen_surface_along_the_rays(world):
     _, T_ball = scene.distractors[0]
     under = {b: 0.015 - np.linalg.norm(s.voxels - T_ball[:3, 3], axis=1) for b, s in built.items()}  # depth under the surface
     assert len(built[0.01].voxels) > 1.5 * len(built[0.0].voxels)
-    assert under[0.0].max() < 1.5 * flat.voxel and under[0.01].max() > 0.008
-    assert under[0.01].max() < 0.01 + 1.5 * flat.voxel
+    assert under[0.0].max() < 1.5 * flat.cube and under[0.01].max() > 0.008
+    assert under[0.01].max() < 0.01 + 1.5 * flat.cube
     assert occupied(built[0.01], built[0.0].voxels).all()  # the surface voxels stay
 
 
@@ -162,7 +167,7 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
 
 
 @pytest.mark.parametrize("key, value", [("behind", -0.01), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
-                                        ("fill_below", 1.5)])
+                                        ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01)])
 def test_an_out_of_range_scene_setting_is_refused(world, key, value):
     from omegaconf import OmegaConf
 
