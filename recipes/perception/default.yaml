@@ -87,9 +87,10 @@ scene:
   explained: 0.004       # m; points this close to a target or static surface are explained
   min_points_per_voxel: 2  # fewer depth points: not occupied (noise)
   cube: 0.0025           # m: a kept voxel is solid only as the cube of this side around its points' mean (the octree's
-                         #   resolution): the whole 5 mm voxel overstated each surface by up to 5 mm, and at early exits in a
-                         #   full bin the grasps clear of every true part were all blocked by voxels within 1 mm of a true
-                         #   surface (work of session 10: against the truth, 4-8 of ~38 targets had a free grasp, 0 seen so)
+                         #   resolution). The whole 5 mm voxel stood up to 5 mm proud of each surface: at two early exits in a
+                         #   full bin of part B, 4-8 of 38 targets had a grasp free of every true part and none one free of the
+                         #   voxels. 30 min, default perception: early exits to minute 25 from 14.5 to 2.1 %, but 7 protective
+                         #   stops against 2 (the gripper plans closer to the parts)
   own_tolerance: 0.01     # m: a target's own mask pixels (of the view's estimate that fed its track) count as the target
                          #   where their depth lies this near its fused pose: a mask over two touching parts erased the
                          #   other one from the scene, and a finger planned through it
