@@ -132,6 +132,8 @@ def build(cfg: Any) -> Run:
     from pickalo.runtime.sim.cell import SimCell
     from pickalo.runtime.sim.oracle import OracleSegmenter
 
+    model = PartModel.from_bundle(bundle)
+    scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
     sim = SimCell(cfg, bundle, seed=cfg.seed, parts=cfg.parts)
     try:
         camera, robot, gripper = sim.camera, sim.robot, sim.gripper
@@ -140,13 +142,12 @@ def build(cfg: Any) -> Run:
             segmenter = OracleSegmenter(lambda: sim.truth().mask, int(cfg.oracle_min_pixels))
         else:
             segmenter = MaskRCNNSegmenter.from_bundle(bundle, device=cfg.device)
-        model = PartModel.from_bundle(bundle)
         p = cfg.perception
         static, T_world_bin, rim_z = cell_geometry(cfg.cell)
         seed = int(cfg.planning.seed)
         perception = Perception(
             make_depth_estimator(p.depth), segmenter, make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
-            SceneBuilder(model, p.scene), static, stereo_rig(camera), model.centroid,
+            scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
         grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
         kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
