@@ -20,6 +20,9 @@ oracle_min_pixels: 100   # oracle: visible parts smaller than this are not segme
 depth: raw               # raw (the D435i's own depth) | sgbm (stereo on the IR pair; our CPU stand-in for BridgeDepth) | bridgedepth
 buffer: true             # the pose buffer (on/off: the paper's With / No Memory)
 masked: true             # masked time: perceive and plan the next pick while the robot moves
+recheck: true            # masked time: that plan's frame was taken before the pick that ran meanwhile; before it runs,
+                         #   check its grasp against the frame taken after that pick (the target still there, nothing
+                         #   new in the gripper's way: stage 1 again, no perception), and make it again if it fails
 device: null             # maskrcnn: cpu | cuda; null: cuda when available
 compute_clock: wall      # a job's compute as the robot waits for it: wall | thread (the worker thread's CPU
                          #   time: on a shared, loaded machine, what a dedicated one would take)

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from pickalo.runtime.config import namespace
 from pickalo.runtime.geometry import F64, inverse, matrix_from_quat, transform
 from pickalo.runtime.partmodel import PartModel
+from pickalo.runtime.render import footprint
 from pickalo.runtime.symmetric import align, centre, rotation_distance
 
 
@@ -192,29 +193,25 @@ class PoseBuffer:
 
     def contradicted(self, view: ViewEvidence) -> list[int]:
         """Tracks whose expected visible surface the view sees as free space."""
+        return [tid for tid, tr in self.tracks.items() if self.contradicts(tr.pose, view)]
+
+    def contradicts(self, T_world_obj: F64, view: ViewEvidence) -> bool:
+        """Whether the view sees free space behind most of where the part at T_world_obj should show (it is gone
+        or has moved); a part out of view, or expected on too few pixels, is not contradicted."""
         cfg = self.cfg
         h, w = view.depth.shape
-        T_cam_world = inverse(view.T_world_cam)
-        out = []
-        for tid, tr in self.tracks.items():
-            T = T_cam_world @ tr.pose
-            p = self.model.mesh.bounding_box.vertices @ T[:3, :3].T + T[:3, 3]
-            if (p[:, 2] <= 0).any():
-                continue
-            uv = p[:, :2] / p[:, 2:] * np.diag(view.K)[:2] + view.K[:2, 2]
-            u0, v0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
-            u1, v1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, (w, h))
-            if u1 <= u0 or v1 <= v0:
-                continue  # out of view: this view says nothing
-            stride = max(1, int(np.ceil(np.sqrt((u1 - u0) * (v1 - v0) / cfg.free_space_rays))))
-            vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
-            uu, vv = uu.ravel(), vv.ravel()
-            z_m, _, _ = self.model.raycaster.cast([T], view.K, np.stack([uu, vv], axis=1))
-            z_o = view.depth[vv, uu]
-            expected = (z_m > 0) & (z_o > 0)
-            if expected.sum() * stride * stride < cfg.min_expected_px:
-                continue
-            free = expected & (z_o > z_m + cfg.free_space)
-            if free.sum() / expected.sum() > cfg.contradicted:
-                out.append(tid)
-        return out
+        T = inverse(view.T_world_cam) @ T_world_obj
+        box = footprint(self.model.mesh, T, view.K, w, h)
+        if box is None:
+            return False  # out of view: this view says nothing
+        u0, v0, u1, v1 = box
+        stride = max(1, int(np.ceil(np.sqrt((u1 - u0) * (v1 - v0) / cfg.free_space_rays))))
+        vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
+        uu, vv = uu.ravel(), vv.ravel()
+        z_m, _, _ = self.model.raycaster.cast([T], view.K, np.stack([uu, vv], axis=1))
+        z_o = view.depth[vv, uu]
+        expected = (z_m > 0) & (z_o > 0)
+        if expected.sum() * stride * stride < cfg.min_expected_px:
+            return False
+        free = expected & (z_o > z_m + cfg.free_space)
+        return bool(free.sum() / expected.sum() > cfg.contradicted)

@@ -379,6 +379,26 @@ class GraspPlanner:
             return "stage1: arm in collision at the pre-grasp"
         return q_pre, q_grasp
 
+    def recheck(self, plan: PickPlan, scene: Scene) -> str | None:
+        """Why stage 1 would now refuse the plan's grasp in `scene`, a later view of the plan's own targets (what
+        moved since the plan's view is in its voxels), or None: the gripper at the grasp, and the arm at the grasp
+        and at the pre-grasp, against everything."""
+        self.load(scene)
+        w, approach = self.world, plan.phase("approach")
+        try:
+            w.allow(plan.target)
+            w.hold(None)
+            w.set_opening(plan.opening)
+            if w.gripper_collides(plan.T_world_tcp, ALL):
+                return GRIPPER_BLOCKED
+            if w.robot_collides(approach.end, ALL):
+                return "stage1: arm in collision at the grasp"
+            if w.robot_collides(approach.start, ALL):
+                return "stage1: arm in collision at the pre-grasp"
+            return None
+        finally:
+            w.allow(None)
+
     def stage2(self, targets: Targets, p: int, m: int, q_start: F64, q_pre: F64, q_grasp: F64, score: float) -> PickPlan | str:
         """The pick's trajectories, or why none was found."""
         mp, w, check = self.motion, self.world, self.strict

@@ -36,6 +36,19 @@ def image_pixels(w: int, h: int, stride: int = 1) -> NDArray[np.int64]:
     return np.stack([u.ravel(), v.ravel()], axis=1)
 
 
+def footprint(mesh, T_cam_obj: ArrayLike, K: ArrayLike, w: int, h: int) -> tuple[int, int, int, int] | None:
+    """(u0, v0, u1, v1): the image window (end exclusive) the mesh's bounding box projects into at T_cam_obj, or None
+    where it lies out of view or reaches behind the camera."""
+    T, K = np.asarray(T_cam_obj, dtype=np.float64), np.asarray(K, dtype=np.float64)
+    p = mesh.bounding_box.vertices @ T[:3, :3].T + T[:3, 3]
+    if (p[:, 2] <= 0).any():
+        return None
+    uv = p[:, :2] / p[:, 2:] * np.diag(K)[:2] + K[:2, 2]
+    u0, v0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
+    u1, v1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, (w, h))
+    return None if u1 <= u0 or v1 <= v0 else (int(u0), int(v0), int(u1), int(v1))
+
+
 class Raycaster:
     """Ray casting against a set of meshes, each in its own frame, placed by 4x4 poses.
 

@@ -19,7 +19,11 @@ is used: the part being picked meanwhile is passed as `busy`, and neither it nor
 neighbours within `disturb_radius` (the fingers may push them) are targets: their points
 stay voxels. A failed grasp, which may have disturbed the bin, discards the overlapped job
 and restarts from a fresh frame, and so does (a guard) a plan whose target still lies
-within `disturb_radius` of the part just picked. When the pipeline is empty (the start,
+within `disturb_radius` of the part just picked. With `recheck`, before an overlapped plan
+runs it is checked against the frame taken after the pick before it (the worker's stage-1
+check of its grasp in that frame's voxels, ~25 ms on the critical path); a plan the frame
+refutes is dropped unexecuted and planned again in that frame (the earlier scene's targets,
+the new voxels), or, where nothing is feasible there, from a fresh frame. When the pipeline is empty (the start,
 after a failure or an early exit) the robot waits for the plan of a fresh frame and then
 takes one more frame at the same spot to overlap the next job.
 
@@ -63,6 +67,7 @@ ACTIONS = ("continue", "stop")
 @dataclass(frozen=True)
 class LoopConfig:
     masked: bool
+    recheck: bool  # masked time: check an overlapped plan against the frame taken after the pick before it
     minutes: float | None  # cell-clock minutes to run (None: until stopped)
     grip_force: float  # N
     verify: Verification
@@ -81,7 +86,7 @@ class LoopConfig:
         c = to_plain(cfg)
         try:
             on_fault = {k: str(c["faults"][k]) for k in FAULTS}
-            out = cls(bool(c["masked"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
+            out = cls(bool(c["masked"]), bool(c["recheck"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
                       Verification.from_recipe(c["verify"]), on_fault, int(c["faults"]["max_in_row"]),
                       int(c["stop"]["early_exits_in_row"]), float(c["window_minutes"]) * 60.0, float(c["start_tolerance"]),
                       float(c["release_margin"]), float(c["disturb_radius"]), float(c["faults"]["recover_speed"]),
@@ -220,7 +225,12 @@ class PickLoop:
                 return self.early_exit(job, res, wait)
             self.pending = (res.result.pick, job, res, wait)
             got = self.capture() if self.cfg.masked else None  # the next job's frame, from the same spot
-        (pick, job, res, wait), self.pending = self.pending, None
+        planned, self.pending = self.pending, None
+        if got is not None and planned[1].busy is not None and self.cfg.recheck:  # planned before the last pick moved things
+            planned = self.recheck(planned, *got)
+            if planned is None:
+                return
+        pick, job, res, wait = planned
         nxt = self.submit(*got, pick.view.q, pick.centre) if got is not None else None
         ok = self.execute(pick, job, res, wait)
         if nxt is None:
@@ -264,6 +274,25 @@ class PickLoop:
                   stops, self.robot.now())
         self.worker.submit(job)
         return job
+
+    def recheck(self, planned: tuple[Pick, Job, JobResult, float], frame: Frame, view: Viewpoint
+                ) -> tuple[Pick, Job, JobResult, float] | None:
+        """Masked time: a pick planned from a frame taken before the last pick, checked against the frame taken after
+        it (logged): the same pick if it still holds, else the one the worker planned again in that frame, or None:
+        none there (made again from a fresh frame)."""
+        pick = planned[0]
+        self.seq += 1
+        job = Job(self.seq, frame, view, self.robot.joints(), pick.view, submitted=self.robot.now(), recheck=pick)
+        self.worker.submit(job)
+        res, wait = self.collect(job)
+        again, why = res.result.pick, res.result.stale
+        self.write({"kind": "recheck", "track": pick.plan.track_id, "stale": why,
+                    "outcome": "held" if why is None else "planned again" if again is not None else "refuted",
+                    "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s, "wait_s": wait,
+                    "recheck_ms": res.result.info.get("recheck_ms")})
+        if why is None:
+            return planned
+        return None if again is None else (again, job, res, 0.0)  # its compute: waited for in this record
 
     def _answer(self, job: Job) -> JobResult:
         r = self.worker.collect()

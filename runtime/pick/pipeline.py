@@ -18,6 +18,7 @@ reach the pose buffer with the next job (`picked`, `grasp_failed`).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,12 +29,12 @@ from pickalo.runtime.buffer import PoseBuffer, ViewEvidence
 from pickalo.runtime.cell import Camera, Frame
 from pickalo.runtime.depth import DepthEstimator, DepthInput, StereoRig
 from pickalo.runtime.errors import ConfigError
-from pickalo.runtime.geometry import F64
+from pickalo.runtime.geometry import F64, inverse
 from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
 from pickalo.runtime.pose import PoseEstimator, backproject
-from pickalo.runtime.render import image_pixels
+from pickalo.runtime.render import footprint, image_pixels
 from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
 from pickalo.runtime.segmenter import Segmenter
 from pickalo.runtime.symmetric import centre
@@ -46,13 +47,22 @@ class Pick:
     to_view: Motion  # place -> the next viewpoint (nothing held)
     retreat: Motion  # top of the lift -> the next viewpoint (after an empty grasp or a slip)
     view: Viewpoint  # the next viewpoint
-    T_world_obj: F64  # the target's fused pose
-    confidence: float
-    centre: F64  # (3,) its centroid in the world: what disturb_radius is measured from
+    targets: tuple[Target, ...]  # the plan's scene's targets (plan.target indexes them): they explain a later view
+    centre: F64  # (3,) the target's centroid in the world: what disturb_radius is measured from
+    voxels: F64  # (N, 3) the plan's scene's occupied cube centres: a later view adds its own to them
 
     @property
     def start(self) -> F64:
         return self.plan.motions[0].start
+
+    @property
+    def T_world_obj(self) -> F64:
+        """The target's fused pose."""
+        return self.targets[self.plan.target].T_world_obj
+
+    @property
+    def confidence(self) -> float:
+        return self.targets[self.plan.target].confidence
 
 
 def stereo_rig(camera: Camera) -> StereoRig:
@@ -93,6 +103,7 @@ class Perception:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
         self.stopped: list[tuple[F64, float]] = []  # (points, cell time): where approaches were stopped
+        self._depth: tuple[Frame, np.ndarray] | None = None  # the last frame's depth: a recheck and the job after it share it
 
     def remember(self, points: F64, t: float) -> None:
         """Points the cell found occupied at cell time t (a stopped approach): in the scene for scene.stop_memory_s,
@@ -101,14 +112,47 @@ class Perception:
         cells = np.unique(np.floor(np.asarray(points, dtype=np.float64).reshape(-1, 3) / res).astype(np.int64), axis=0)
         self.stopped.append(((cells + 0.5) * res, float(t)))
 
+    def depth_of(self, frame: Frame) -> np.ndarray:
+        """The frame's depth (raw or stereo), computed once per frame."""
+        if self._depth is None or self._depth[0] is not frame:
+            self._depth = frame, self.depth.estimate(DepthInput(depth=frame.depth, ir_left=frame.ir_left,
+                                                                ir_right=frame.ir_right, rig=self.rig, rgb=frame.rgb)).depth
+        return self._depth[1]
+
+    def around(self, frame: Frame, T_world_cam: F64, targets: Sequence[Target], k: int, voxels: F64) -> Scene | None:
+        """A later view of an earlier scene (its targets and its voxels' centres), without perceiving it again: those
+        targets where they were, the static cell, the earlier voxels and those of whatever in this view the targets do
+        not explain (a part that moved, or a surface the earlier view did not see: a plan clear of both views' voxels
+        holds under two samples of the depth noise, not one); or None where the view sees free space where target k
+        should be (it is gone or has moved)."""
+        depth, K, target = self.depth_of(frame), self.rig.K_rgb, targets[k]
+        if self.buffer.contradicts(target.T_world_obj, ViewEvidence(depth, K, T_world_cam)):
+            return None
+        own = np.zeros(depth.shape, bool)  # each target's pixels, as a segmenter's masks would give them in perceive()
+        for t in targets:
+            own |= self.builder.on_target(depth, K, T_world_cam, t.T_world_obj, self.silhouette(t.T_world_obj, K, T_world_cam, depth.shape))
+        return self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static,
+                                  occupied=voxels)
+
+    def silhouette(self, T_world_obj: F64, K: F64, T_world_cam: F64, shape: tuple[int, int]) -> np.ndarray:
+        """(h, w) bool: where the part at T_world_obj shows in the view (nothing in front of it)."""
+        h, w = shape
+        out = np.zeros(shape, bool)
+        T_cam_obj = inverse(T_world_cam) @ T_world_obj
+        if (box := footprint(self.builder.model.mesh, T_cam_obj, K, w, h)) is not None:
+            u0, v0, u1, v1 = box
+            vv, uu = np.mgrid[v0:v1, u0:u1]
+            z, _, _ = self.builder.model.raycaster.cast([T_cam_obj], K, np.stack([uu.ravel(), vv.ravel()], axis=1))
+            out[v0:v1, u0:u1] = z.reshape(vv.shape) > 0
+        return out
+
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
                  outcomes: list[tuple[int, str]] = ()) -> tuple[Scene, dict[str, Any]]:
         """The scene of one frame; `busy`: the world centroid of the part being picked meanwhile (Pick.centre)."""
         info: dict[str, Any] = {}
         tick = time.perf_counter
         t = tick()
-        depth = self.depth.estimate(DepthInput(depth=frame.depth, ir_left=frame.ir_left, ir_right=frame.ir_right,
-                                               rig=self.rig, rgb=frame.rgb)).depth
+        depth = self.depth_of(frame)
         info["depth_valid"] = float((depth > 0).mean())
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
@@ -165,27 +209,46 @@ class PickPipeline:
     def move(self, q_from: F64, view: Viewpoint) -> Motion | None:
         return self.planner.move("to_view", q_from, view.q)
 
+    def recheck(self, job: Job) -> StepResult:
+        """Whether the job's pick, planned from an earlier frame, still holds in the job's frame (`StepResult.stale`
+        None); where it does not, the pick planned again in that frame (the earlier scene's targets, this view's
+        voxels: tens of ms, no perception), or none (its target is gone, or nothing is feasible there)."""
+        pick, t = job.recheck, time.perf_counter()
+        scene = self.perception.around(job.frame, job.view.T_world_cam, pick.targets, pick.plan.target, pick.voxels)
+        why = "free space where the target should be" if scene is None else self.planner.recheck(pick.plan, scene)
+        info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels)}
+        again = self.plan(scene, job, info) if why is not None and scene is not None else None
+        info["recheck_ms"] = (time.perf_counter() - t) * 1e3
+        return StepResult(again, None, info, stale=why)
+
+    def plan(self, scene: Scene, job: Job, info: dict[str, Any]) -> Pick | None:
+        """The pick from job.q_start in `scene`, its figures added to `info`."""
+        plan, stats = self.planner.plan(scene, job.q_start)
+        info.update(candidates=stats.candidates, cut=stats.cut, tried=stats.tried, stage1_passed=stats.stage1_passed,
+                    failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
+                    stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
+                    planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
+        if plan is None:
+            return None
+        to_view = self.planner.move("to_view", plan.phase("to_place").end, job.next_view.q)
+        retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
+        if to_view is None or retreat is None:
+            info["failures"]["no motion to the next viewpoint"] = 1
+            return None
+        return Pick(plan, to_view, retreat, job.next_view, tuple(scene.targets),
+                    centre(scene.targets[plan.target].T_world_obj, self.perception.centroid), scene.voxels)
+
     def __call__(self, job: Job) -> StepResult:
         if job.frame is None:  # a motion only (to the first viewpoint, or out of a fault)
             return StepResult(None, self.move(job.q_start, job.next_view))
+        if job.recheck is not None:
+            return self.recheck(job)
         step = float(self.perception.builder.cfg.cube) / 2
         for b in job.stops:  # what stopped the fingers lies in their way on: occupied, seen or not
             self.perception.remember(self.planner.swept_fingers(b.q, b.T_world_tcp, b.opening, step), b.t)
         scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes)
         if job.cancel.is_set():
             return StepResult(None, None, info)
-        plan, stats = self.planner.plan(scene, job.q_start)
-        info.update(candidates=stats.candidates, cut=stats.cut, tried=stats.tried, stage1_passed=stats.stage1_passed,
-                    failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
-                    stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
-                    planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
-        if plan is not None:
-            to_view = self.planner.move("to_view", plan.phase("to_place").end, job.next_view.q)
-            retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
-            if to_view is not None and retreat is not None:
-                T = scene.targets[plan.target].T_world_obj
-                pick = Pick(plan, to_view, retreat, job.next_view, T, scene.targets[plan.target].confidence,
-                            centre(T, self.perception.centroid))
-                return StepResult(pick, None, info)
-            info["failures"]["no motion to the next viewpoint"] = 1
+        if (pick := self.plan(scene, job, info)) is not None:
+            return StepResult(pick, None, info)
         return StepResult(None, self.move(job.q_start, job.next_view), info)

@@ -19,6 +19,9 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   interruption; with the action taken (`continue` or `stop`);
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the
   part just picked) and is made again from a fresh frame;
+- `recheck`: such a plan checked against the frame taken after that pick: `held`, or (`stale`: why not, the
+  target gone or something now in the gripper's way) `planned again` in that frame, or `refuted` (nothing
+  feasible there: made again from a fresh frame);
 - `unreachable`: a viewpoint the robot had to move to (after a fault) with no collision-free motion
   from where it stood; the next one is tried, and the run stops only when none can be reached;
 - `aborted`: the attempt under way when Ctrl-C came (not counted as an attempt);
@@ -151,7 +154,8 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
     c = counts(records)
     plans = [r["planning_ms"] for r in records if r.get("planning_ms") is not None]
     cpu_plans = [r["planning_cpu_ms"] for r in records if r.get("planning_cpu_ms") is not None]
-    compute = [r["compute_s"] for r in records if r.get("compute_s") is not None]
+    jobs = [r for r in records if r["kind"] != "recheck"]  # a frame's perception and plan (a recheck costs tens of ms)
+    compute = [r["compute_s"] for r in jobs if r.get("compute_s") is not None]
     attempts = [r for r in records if r["kind"] == "attempt"]
     faults = Counter(r["fault"] for r in records if r["kind"] == "fault")
     return {
@@ -167,9 +171,10 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         # the planning thread's CPU time: what the wall time would be with a core to itself
         "planning_cpu_ms_p50": percentile(cpu_plans, 50), "planning_cpu_ms_p95": percentile(cpu_plans, 95),
         "compute_s_p50": percentile(compute, 50), "compute_s_p95": percentile(compute, 95),
-        "compute_cpu_s_p50": percentile([r["compute_cpu_s"] for r in records if r.get("compute_cpu_s") is not None], 50),
+        "compute_cpu_s_p50": percentile([r["compute_cpu_s"] for r in jobs if r.get("compute_cpu_s") is not None], 50),
         "load_average": [r.get("load_average") for r in records if r["kind"] in ("start", "end")],
         "robot_wait_s": float(sum(r.get("wait_s", 0.0) for r in records)),
+        "rechecks": dict(Counter(r["outcome"] for r in records if r["kind"] == "recheck")),
         "motion_s": float(sum(r.get("motion_s", 0.0) for r in records)),
         "stopped": end[-1].get("reason") if end else "no end record (the run was killed)",
         "window_minutes": window_s / 60,

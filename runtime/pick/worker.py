@@ -58,6 +58,7 @@ class Job:
     stops: list[Blocked] = field(default_factory=list)  # approaches stopped since the last frame job: for the scene
     submitted: float = 0.0  # cell clock (s)
     cancel: threading.Event = field(default_factory=threading.Event)
+    recheck: Any | None = None  # a Pick planned from an earlier frame: check it against this frame, plan nothing
 
 
 @dataclass
@@ -67,6 +68,7 @@ class StepResult:
     pick: Any | None  # a Pick (pipeline.py), or None: nothing feasible (an early exit)
     move: Motion | None  # without a pick: the motion to the job's next viewpoint
     info: dict[str, Any] = field(default_factory=dict)  # figures for the run log
+    stale: str | None = None  # a recheck: why the pick no longer holds in the job's frame (None: it still does)
 
 
 @dataclass

@@ -26,6 +26,7 @@ from pickalo.runtime.pick.loop import LoopConfig
 from pickalo.runtime.pick.pipeline import Pick
 from pickalo.runtime.pick.verify import Verification
 from pickalo.runtime.pick.worker import Job, StepResult
+from pickalo.runtime.scene import Target
 from pickalo.runtime.viewpoints import Viewpoint
 
 ROBOT = OmegaConf.load(RECIPES / "robot" / "ur5e.yaml")
@@ -45,7 +46,7 @@ def motion(phase: str, *qs, speed: float = 1.0) -> Motion:
 
 
 def config(masked: bool, minutes: float = 1.0, **over) -> LoopConfig:
-    c = dict(masked=masked, minutes=minutes, grip_force=100.0, verify=Verification(1e-4, 1e-4, 0.1),
+    c = dict(masked=masked, recheck=True, minutes=minutes, grip_force=100.0, verify=Verification(1e-4, 1e-4, 0.1),
              on_fault={"collision": "stop", "planning_timeout": "continue", "camera": "continue"},
              max_faults_in_row=3, max_early_exits_in_row=5, window_s=30.0, start_tolerance=1e-6,
              release_margin=0.01, disturb_radius=0.0, recover_speed=1.0, recover_tries=3)
@@ -203,14 +204,24 @@ class Step:
     fail_on: int | None = None  # job seq that raises
     early: set[int] = field(default_factory=set)  # frame jobs (1-based count) with nothing feasible
     unreachable: set[int] = field(default_factory=set)  # viewpoint indices no motion of a frameless job reaches
+    stale: set[int] = field(default_factory=set)  # rechecks (1-based count) that refute their pick, nothing feasible ...
+    again: set[int] = field(default_factory=set)  # ... or planned again in the recheck's frame
+    recheck_cost: float = 0.0  # timer seconds a recheck costs
     jobs: list[Job] = field(default_factory=list)
     frames: int = 0
+    rechecks: int = 0
 
     def __call__(self, job: Job) -> StepResult:
         self.jobs.append(job)
         if job.frame is None:
             reached = job.next_view.index not in self.unreachable
             return StepResult(None, motion("to_view", job.q_start, job.next_view.q) if reached else None)
+        if job.recheck is not None:
+            self.rechecks += 1
+            self.timer.advance(self.recheck_cost)
+            why = "stage1: gripper in collision" if self.rechecks in self.stale | self.again else None
+            return StepResult(self.pick(job) if self.rechecks in self.again else None, None,
+                              {"recheck_ms": self.recheck_cost * 1e3}, stale=why)
         self.frames += 1
         self.timer.advance(self.cost)
         if job.seq == self.fail_on:
@@ -218,10 +229,14 @@ class Step:
         info = {"planning_ms": 4.0, "targets": 3, "tried": 2}
         if self.frames in self.early:
             return StepResult(None, motion("to_view", job.q_start, job.next_view.q), info)
+        return StepResult(self.pick(job), None, info)
+
+    def pick(self, job: Job) -> Pick:
+        """The pick from job.q_start; each job's target (track id: its seq) lies 1 m from the last one's, their
+        centroids at the same place."""
         plan = PickPlan(0, job.seq, "g001", 0.9, np.eye(4), WIDTH, WIDTH + 0.004, np.eye(4), (
             motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5),
             motion("lift", GRASP, PRE), motion("to_place", PRE, PLACE)))
-        pick = Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
-                    transform(t=(float(job.seq), 0.0, 0.0)), 0.8, np.zeros(3))  # poses apart, centroids together
-        return StepResult(pick, None, info)
+        return Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
+                    (Target(job.seq, transform(t=(float(job.seq), 0.0, 0.0)), 0.8),), np.zeros(3), np.zeros((0, 3)))
 

@@ -23,10 +23,10 @@ import scripted_cell as sc  # noqa: E402
 
 
 def run(tmp_path, masked, cost, script=(), minutes=1.0, fail_on=None, early=(), robot_kw=None, camera_fail=(),
-        unreachable=(), **cfg):
+        unreachable=(), stale=(), again=(), recheck_cost=0.0, **cfg):
     clock, timer = sc.Clock(), sc.FakeTimer()
     robot, gripper, camera = sc.Robot(clock, **(robot_kw or {})), sc.Gripper(clock, list(script)), sc.Camera(set(camera_fail))
-    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable))
+    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable), set(stale), set(again), recheck_cost)
     log = RunLog(tmp_path / "run")
     loop = PickLoop(camera, robot, gripper, sc.Views(), Worker(step, timer), log, sc.config(masked, minutes, **cfg))
     summary = loop.run()
@@ -227,7 +227,7 @@ def test_a_killed_run_keeps_every_record_written(tmp_path):
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert p.returncode == -signal.SIGKILL, p.stderr
     rec = read_runlog(tmp_path / "run")
-    assert [r["kind"] for r in rec][:3] == ["start", "attempt", "attempt"]
+    assert [r["kind"] for r in rec][:4] == ["start", "attempt", "recheck", "attempt"]
     assert not (tmp_path / "run" / "summary.json").exists()
     # 14 motions = the first move + 5 per pick: two whole picks and the third under way.
     assert len(attempts(rec)) == 2
@@ -257,6 +257,37 @@ def test_a_plan_for_a_neighbour_of_the_picked_part_is_made_again(tmp_path):
     assert len(replans) >= 3 and "from the part just picked" in replans[0]["reason"]
     assert all(not r["overlapped"] for r in attempts(rec))  # every pick planned from a frame taken after the last one
     assert sum(robot.waits) == pytest.approx(cost * len(attempts(rec)), abs=1e-9)
+
+
+def test_an_overlapped_plan_is_rechecked_against_the_frame_after_the_pick_and_replaced_if_refuted(tmp_path):
+    """Masked time: each plan made from a frame taken before the pick that ran meanwhile is checked (0.1 s, waited
+    for: it is on the critical path) against the frame taken after that pick, and only then executed. The second
+    recheck refutes its plan and plans again in that frame: the new pick runs at once. The fourth finds nothing
+    feasible there: its plan is dropped unexecuted and made again from a fresh frame (waited for, 1 s)."""
+    cost, check = 1.0, 0.1
+    s, rec, robot, step = run(tmp_path, True, cost, again={2}, stale={4}, recheck_cost=check)
+    att, checks = attempts(rec), [r for r in rec if r["kind"] == "recheck"]
+    assert len(checks) == step.rechecks >= 6 and all(r["wait_s"] == pytest.approx(check) for r in checks)
+    assert [r["outcome"] for r in checks[:5]] == ["held", "planned again", "held", "refuted", "held"]
+    assert checks[1]["stale"] == "stage1: gripper in collision" and checks[0]["stale"] is None
+    assert s["rechecks"] == {"held": len(checks) - 2, "planned again": 1, "refuted": 1}
+
+    def after(r):  # the attempt that follows a record
+        return next(a for a in att if a["t_start"] >= r["t"])
+
+    # Planned again: the new plan (track: the recheck job's seq) runs with nothing more to wait for.
+    replaced = after(checks[1])
+    assert replaced["track"] != checks[1]["track"] and replaced["wait_s"] == 0.0 and replaced["t_start"] == checks[1]["t"]
+    # Refuted: the dropped plan's track is never attempted; the next attempt waits for a fresh frame's plan.
+    fresh = after(checks[3])
+    assert checks[3]["track"] not in {a["track"] for a in att}
+    assert not fresh["overlapped"] and fresh["wait_s"] == pytest.approx(cost)
+    held = [after(r) for r in checks if r["outcome"] == "held"]
+    assert all(a["overlapped"] and a["track"] == r["track"] for a, r in zip(held, (r for r in checks if r["outcome"] == "held")))
+    assert sum(robot.waits) == pytest.approx(sum(r.get("wait_s", 0.0) for r in rec)) == pytest.approx(s["robot_wait_s"])
+    # Without the recheck nothing is checked.
+    _, rec_off, _, step_off = run(tmp_path / "off", True, cost, stale={2}, recheck_cost=check, recheck=False)
+    assert step_off.rechecks == 0 and not [r for r in rec_off if r["kind"] == "recheck"]
 
 
 @pytest.mark.parametrize("bad", ["faults.recover_speed=0", "faults.recover_speed=1.5", "faults.recover_tries=0"])

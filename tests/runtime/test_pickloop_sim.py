@@ -10,13 +10,17 @@ must say so. Undisturbed, the loop picks the parts and they leave the bin.
 
 from __future__ import annotations
 
+import numpy as np
 import pybullet as pb
 import pytest
 
 from pickalo.runtime.config import compose
+from pickalo.runtime.geometry import transform
 from pickalo.runtime.pick.build import build
 from pickalo.runtime.pick.loop import LoopConfig, PickLoop, Stop
 from pickalo.runtime.pick.runlog import RunLog, read_runlog
+from pickalo.runtime.pick.worker import Job
+from pickalo.runtime.viewpoints import Viewpoint
 
 pytestmark = pytest.mark.slow
 
@@ -135,3 +139,43 @@ def test_a_slipping_grasp_is_caught_by_the_velocity_check(bundle_b, cache, tmp_p
     att = [r for r in rec if r["kind"] == "attempt"]
     assert state.get("done") and att[0]["outcome"] == "slip"
     assert "during the lift" in att[0]["reason"] and "to_place" not in att[0]["phases"]
+
+
+def test_a_plan_is_rechecked_against_a_later_frame_of_the_bin(bundle_b, cache, tmp_path):
+    """Masked time's recheck, against the simulator's truth: a pick planned from one frame still holds in a later
+    frame of the unchanged bin; it is refuted (a stage-1 collision) once another part lies where a finger goes (and
+    what is planned again instead is clear of it), and (free space) once its own part is gone."""
+    run = build(recipe(bundle_b, cache, tmp_path / "run", "parts=8"))
+    try:
+        pipe, robot, camera, w = run.pipeline, run.robot, run.camera, run.sim.world
+        view = run.views.next()
+        robot.execute(pipe.move(robot.joints(), view).waypoints)
+
+        def job(**kw) -> Job:
+            here = Viewpoint(view.index, robot.flange_pose() @ camera.T_flange_cam, robot.joints())
+            return Job(0, camera.capture(), here, robot.joints(), view, **kw)
+
+        pick = None
+        for _ in range(3):  # a target is one seen in two views
+            pick = pick or pipe(job()).pick
+        assert pick is not None
+        assert pipe(job(recheck=pick)).stale is None
+
+        part = min(w.part_poses().items(), key=lambda kv: np.linalg.norm(kv[1][:3, 3] - pick.T_world_obj[:3, 3]))[0]
+        other = max(w.part_poses().items(), key=lambda kv: np.linalg.norm(kv[1][:3, 3] - pick.T_world_obj[:3, 3]))[0]
+        was = w.part_pose(other)
+        beside = transform(t=(pick.plan.opening / 2 + 0.01, 0.0, 0.0))  # TCP frame: x closes the fingers
+        w.place(other, transform(t=(pick.plan.T_world_tcp @ beside)[:3, 3]))
+        j = job(recheck=pick)
+        res = pipe(j)
+        assert res.stale == "stage1: gripper in collision"
+        assert res.pick is not None  # planned again in that frame: a pick clear of it, from where the robot stands
+        scene = pipe.perception.around(j.frame, j.view.T_world_cam, pick.targets, pick.plan.target, pick.voxels)
+        assert pipe.planner.recheck(res.pick.plan, scene) is None and np.allclose(res.pick.start, robot.joints())
+        w.place(other, was)
+        assert pipe(job(recheck=pick)).stale is None
+
+        w.place(part, transform(t=(0.4, 0.6, 0.5)))  # out of the bin and out of view
+        assert pipe(job(recheck=pick)).stale == "free space where the target should be"
+    finally:
+        run.close()
