@@ -78,11 +78,11 @@ place:                   # a tray beside the bin: a part released over it leaves
   height: 0.05           # m, rim height
   color: [0.35, 0.35, 0.35, 1.0]
 
-decomposition:           # coacd, computed once per part and cached under cache_dir
-  threshold: 0.15
-  max_convex_hull: 10
-  mcts_iterations: 10
-  mcts_nodes: 10
-  mcts_max_depth: 1
-  resolution: 300
-  max_ch_vertex: 32
+decomposition:           # coacd, computed once per part and cached under cache_dir (10-30 s a part)
+  threshold: 0.1         # concavity. The hulls are the simulated part: where they bulge past the mesh, the pads press
+  max_convex_hull: 12    #   on faces the real part does not have. Part B at 0.15 / 10 hulls / a shallow search (10
+  mcts_iterations: 100   #   iterations, depth 1, resolution 300): hulls filled the corner between the flange and the
+  mcts_nodes: 20         #   body, up to 2.6 mm over the flange's inner face, and grasps across the 5 mm rim dropped the
+  mcts_max_depth: 3      #   part in the transport (77-84 % success). These settings: 12 hulls, none past that face, at
+  resolution: 2000       #   most 2.6 mm (p90 1.1 mm, was 2.0) past the mesh anywhere; rim grasps 92 %, the rest 99 %
+  max_ch_vertex: 32      #   (10 min, default perception); physics no slower (200 awake parts, 240 steps: 0.8 s CPU, was 1.1)
