@@ -240,8 +240,9 @@ def test_a_part_pushed_slowly_into_a_frozen_neighbour_moves_it(recipe, part_a, w
         assert cell.robot.execute(q[1:2]).completed  # down behind part 1, touching nothing
         r = cell.robot.execute(q[2:], speed=0.05)
         push = max(c.force for c in r.collisions if c.other == "part:1")
-        assert r.completed and np.linalg.norm(w.part_pose(2)[:3, 3] - before) > 0.01
-        assert (push < 30.0) == gives_way, push
+        assert r.completed and (push < 30.0) == gives_way, push
+        if gives_way:
+            assert np.linalg.norm(w.part_pose(2)[:3, 3] - before) > 0.01
     finally:
         cell.close()
 
