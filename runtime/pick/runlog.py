@@ -175,6 +175,8 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "load_average": [r.get("load_average") for r in records if r["kind"] in ("start", "end")],
         "robot_wait_s": float(sum(r.get("wait_s", 0.0) for r in records)),
         "rechecks": dict(Counter(r["outcome"] for r in records if r["kind"] == "recheck")),
+        "recheck_ms_p50": percentile([r["recheck_ms"] for r in records if r["kind"] == "recheck"], 50),
+        "recheck_ms_p95": percentile([r["recheck_ms"] for r in records if r["kind"] == "recheck"], 95),
         "motion_s": float(sum(r.get("motion_s", 0.0) for r in records)),
         "stopped": end[-1].get("reason") if end else "no end record (the run was killed)",
         "window_minutes": window_s / 60,

@@ -271,6 +271,7 @@ def test_an_overlapped_plan_is_rechecked_against_the_frame_after_the_pick_and_re
     assert [r["outcome"] for r in checks[:5]] == ["held", "planned again", "held", "refuted", "held"]
     assert checks[1]["stale"] == "stage1: gripper in collision" and checks[0]["stale"] is None
     assert s["rechecks"] == {"held": len(checks) - 2, "planned again": 1, "refuted": 1}
+    assert s["recheck_ms_p50"] == s["recheck_ms_p95"] == pytest.approx(check * 1e3)
 
     def after(r):  # the attempt that follows a record
         return next(a for a in att if a["t_start"] >= r["t"])
