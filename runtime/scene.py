@@ -135,13 +135,19 @@ class SceneBuilder:
         """The pixels of `mask` that the part at T_world_obj explains: no depth, or a depth point within
         `own_tolerance` of its surface. A mask that holds two touching parts (a segmenter's merge) gives only
         the target's share; the other part stays in the scene."""
-        v, u = np.nonzero(mask & (depth > 0))
-        out = mask & ~(depth > 0)
-        if len(u):
-            P = _transform(T_world_cam, pixel_rays(K, np.stack([u, v], axis=1)) * depth[v, u, None].astype(np.float64))
+        v, u = np.nonzero(mask)
+        out = np.zeros(mask.shape, bool)
+        out[v, u] = self.explains(np.stack([u, v], axis=1), depth[v, u], K, T_world_cam, T_world_obj)
+        return out
+
+    def explains(self, uv: NDArray[np.int64], z: NDArray[np.float32], K: F64, T_world_cam: F64, T_world_obj: F64
+                 ) -> NDArray[np.bool_]:
+        """(N,) for pixels (u, v) of depth z: no depth, or a depth point within `own_tolerance` of the part's surface."""
+        out = ~(z > 0)
+        if (~out).any():
+            P = _transform(T_world_cam, pixel_rays(K, uv[~out]) * z[~out, None].astype(np.float64))
             d, _ = self._tree.query(_transform(inverse(T_world_obj), P), distance_upper_bound=float(self.cfg.own_tolerance))
-            near = np.isfinite(d)
-            out[v[near], u[near]] = True
+            out[~out] = np.isfinite(d)
         return out
 
     def world_points(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64) -> F64:

@@ -128,23 +128,21 @@ class Perception:
         depth, K, target = self.depth_of(frame), self.rig.K_rgb, targets[k]
         if self.buffer.contradicts(target.T_world_obj, ViewEvidence(depth, K, T_world_cam)):
             return None
-        own = np.zeros(depth.shape, bool)  # each target's pixels, as a segmenter's masks would give them in perceive()
+        # Each target's own pixels, as perceive() takes them from the segmenter's masks: here its silhouette, and only
+        # the pixels the scene samples (every stride-th).
+        own, stride = np.zeros(depth.shape, bool), int(self.builder.cfg.stride)
         for t in targets:
-            own |= self.builder.on_target(depth, K, T_world_cam, t.T_world_obj, self.silhouette(t.T_world_obj, K, T_world_cam, depth.shape))
+            T_cam_obj = inverse(T_world_cam) @ t.T_world_obj
+            if (box := footprint(self.builder.model.mesh, T_cam_obj, K, depth.shape[1], depth.shape[0])) is None:
+                continue
+            u0, v0, u1, v1 = box
+            vv, uu = np.mgrid[-(-v0 // stride) * stride:v1:stride, -(-u0 // stride) * stride:u1:stride]
+            uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+            shows = self.builder.model.raycaster.cast([T_cam_obj], K, uv)[0] > 0  # the part's silhouette
+            uv = uv[shows]
+            own[uv[:, 1], uv[:, 0]] |= self.builder.explains(uv, depth[uv[:, 1], uv[:, 0]], K, T_world_cam, t.T_world_obj)
         return self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static,
                                   occupied=voxels)
-
-    def silhouette(self, T_world_obj: F64, K: F64, T_world_cam: F64, shape: tuple[int, int]) -> np.ndarray:
-        """(h, w) bool: where the part at T_world_obj shows in the view (nothing in front of it)."""
-        h, w = shape
-        out = np.zeros(shape, bool)
-        T_cam_obj = inverse(T_world_cam) @ T_world_obj
-        if (box := footprint(self.builder.model.mesh, T_cam_obj, K, w, h)) is not None:
-            u0, v0, u1, v1 = box
-            vv, uu = np.mgrid[v0:v1, u0:u1]
-            z, _, _ = self.builder.model.raycaster.cast([T_cam_obj], K, np.stack([uu.ravel(), vv.ravel()], axis=1))
-            out[v0:v1, u0:u1] = z.reshape(vv.shape) > 0
-        return out
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
                  outcomes: list[tuple[int, str]] = ()) -> tuple[Scene, dict[str, Any]]:
