@@ -79,7 +79,7 @@ def main(args: list[str]) -> int:
         with RunLog(out) as log, console.status("starting ...") as status:
             loop = PickLoop(run.camera, run.robot, run.gripper, run.views, run.worker(), log, loop_cfg,
                             status=lambda s: status.update(_line(s)), info=info, truth=run.truth,
-                            left_bin=run.left_bin)
+                            landed=run.landed)
             summary = loop.run()
         if run.sim is not None:  # ground truth, for the reader only: how many parts really left the bin
             w = run.sim.world
@@ -115,5 +115,6 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
         console.print(f"simulator (ground truth): {g['left_the_bin']} of {g['parts_at_start']} parts left the bin, {g['in_the_bin']} remain")
     for outcome, e in (s.get("truth") or {}).items():
         console.print(f"  {outcome}: {e['n']} attempts, target pose error median {e['te_mm_p50']:.1f} mm / {e['re_deg_p50']:.1f} deg "
-                      f"(90%: {e['te_mm_p90']:.1f} mm) against the simulator; {e.get('left_bin', 0)} of their parts left the bin")
+                      f"(90%: {e['te_mm_p90']:.1f} mm) against the simulator; {e.get('left_bin', 0)} of their parts left the bin, "
+                      f"{e.get('on_tray', 0)} onto the tray")
     console.print(f"{out}/: {RUNLOG}, {SUMMARY}, run.yaml, report.png   (pickalo report {out} ... compares runs)")

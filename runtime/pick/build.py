@@ -68,10 +68,10 @@ class Run:
         return {"part": int(ids[k]), "te_mm": te * 1e3, "re_deg": float(np.degrees(re)),
                 "awake": self.sim.world.awake_count()}  # parts the physics moves (its cost per step)
 
-    def left_bin(self, part: int) -> bool:
-        """Simulation only, for the reader of the log: whether part `part` has left the bin (onto the tray or the
-        table): a pick the encoders called a slip may have delivered its part, a "picked" one dropped it."""
-        return self.sim is not None and part in self.sim.world.removed
+    def landed(self, part: int) -> str | None:
+        """Simulation only, for the reader of the log: where part `part` went once out of the bin ("tray", "table"),
+        or None: still in it. A pick the encoders called a slip may have delivered its part, a "picked" one dropped it."""
+        return None if self.sim is None else self.sim.world.landed.get(part)
 
     def worker(self) -> Worker:
         return Worker(self.pipeline, self.timer)

@@ -137,13 +137,13 @@ class PickLoop:
                  cfg: LoopConfig, status: Callable[[dict[str, Any]], None] | None = None,
                  wall: Callable[[], float] = time.monotonic, info: dict[str, Any] | None = None,
                  truth: Callable[[F64], dict[str, Any] | None] | None = None,
-                 left_bin: Callable[[int], bool] | None = None) -> None:
+                 landed: Callable[[int], str | None] | None = None) -> None:
         self.camera, self.robot, self.gripper, self.views = camera, robot, gripper, views
         self.worker, self.log, self.cfg, self.wall = worker, log, cfg, wall
         self.status = status or (lambda s: None)
         self.info = info or {}  # the run's settings, for the start record
         self.truth = truth  # simulation: the pick pose's error against the simulator, logged, never used
-        self.left_bin = left_bin  # simulation: whether that part is out of the bin after the attempt, logged, never used
+        self.landed = landed  # simulation: where that part is after the attempt (tray, table, None: the bin), logged, never used
         self.pending: tuple[Pick, Job, JobResult, float] | None = None  # a planned pick, its job, result and wait
         self.here: Viewpoint | None = None  # the viewpoint the robot stands at (None: elsewhere)
         self.outcomes: list[tuple[int, str]] = []  # for the pose buffer, sent with the next job
@@ -404,8 +404,9 @@ class PickLoop:
 
     def finish(self, rec: dict[str, Any], track: int) -> None:
         self.outcomes.append((track, "picked" if rec["outcome"] == "picked" else "grasp_failed"))
-        if self.left_bin is not None and "truth" in rec:  # what the encoders' verdict missed (a "slip" delivered)
-            rec["truth"]["left_bin"] = self.left_bin(rec["truth"]["part"])
+        if self.landed is not None and "truth" in rec:  # what the encoders' verdict missed (a "slip" delivered)
+            landed = self.landed(rec["truth"]["part"])
+            rec["truth"].update(left_bin=landed is not None, landed=landed)
         self.write(rec)
 
     def play(self, pick: Pick, rec: dict[str, Any]) -> tuple[str, str | None]:

@@ -8,7 +8,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `attempt`: one executed grasp: its phase times, viewpoint, pose confidence, grasp id and
   score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason; in simulation also
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
-  and how many parts the physics simulates then (awake), for the reader (the loop never sees it);
+  and how many parts the physics simulates then (awake), and where that part is after the attempt
+  (left_bin; landed: tray, table, or null: the bin), for the reader (the loop never sees it);
   `touches` counts the contacts of robot links with other parts, `touched` names those links per phase;
   `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
@@ -219,5 +220,6 @@ def truth_by_outcome(attempts: Sequence[dict[str, Any]]) -> dict[str, dict[str, 
         out[outcome] = {"n": len(rs), "te_mm_p50": percentile([g["te_mm"] for g in rs], 50),
                         "re_deg_p50": percentile([g["re_deg"] for g in rs], 50),
                         "te_mm_p90": percentile([g["te_mm"] for g in rs], 90),
-                        "left_bin": sum(bool(g.get("left_bin")) for g in rs)}
+                        "left_bin": sum(bool(g.get("left_bin")) for g in rs),
+                        "on_tray": sum(g.get("landed") == "tray" for g in rs)}
     return out

@@ -89,6 +89,7 @@ class World:
         self._pid: dict[int, int] = {}
         self._steps = 0
         self.removed: list[int] = []  # part ids that left the bin (released over the tray)
+        self.landed: dict[int, str] = {}  # removed part id -> "tray" | "table": where it was falling to
         self.static: dict[int, str] = {}  # body id -> "table" | "bin" | "place"
         self.robot: int | None = None
 
@@ -119,7 +120,7 @@ class World:
         pb.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=int(self.cfg.physics.solver_iterations),
                                      deterministicOverlappingPairs=1, physicsClientId=c)
         self.time = 0.0
-        self.parts, self.removed, self.static = {}, [], {}
+        self.parts, self.removed, self.static, self.landed = {}, [], {}, {}
         self._awake: dict[int, float] = {}  # awake part id -> clock time it last moved
         self._pid: dict[int, int] = {}  # body id -> part id
         self._steps = 0
@@ -363,8 +364,9 @@ class World:
 
     def remove_delivered(self) -> list[int]:
         """Remove awake parts that left the bin's footprint, held by nothing (dropped on the
-        tray, or on the table); their ids, also appended to `removed`."""
+        tray, or on the table: `landed`, by where they are over); their ids, also appended to `removed`."""
         out = []
+        tray_c, tray_half = np.asarray(self.cfg.place.center, dtype=np.float64), np.asarray(self.cfg.place.size) / 2
         for pid in list(self._awake):
             body = self.parts[pid]
             centre = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
@@ -375,5 +377,6 @@ class World:
                 continue
             self.remove(pid)
             out.append(pid)
+            self.landed[pid] = "tray" if np.all(np.abs(centre[:2] - tray_c) <= tray_half) else "table"
         self.removed += out
         return out

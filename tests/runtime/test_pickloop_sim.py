@@ -59,7 +59,7 @@ def run_loop(cfg, hook=None, status=None):
             run.sim.world.hooks.append(lambda: hook(run))
         with RunLog(cfg.out) as log:
             s = PickLoop(run.camera, run.robot, run.gripper, run.views, run.worker(), log, LoopConfig.from_recipe(cfg),
-                         status, truth=run.truth, left_bin=run.left_bin).run()
+                         status, truth=run.truth, landed=run.landed).run()
         return s, read_runlog(cfg.out), len(run.sim.world.removed), len(run.sim.world.parts)
     finally:
         run.close()
@@ -93,6 +93,8 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert all("left_bin" in r["truth"] for r in att)
     assert 1 <= sum(r["truth"]["left_bin"] for r in att) <= removed
     assert sum(r["truth"]["left_bin"] for r in picked) >= 1
+    assert all((r["truth"]["landed"] is None) != r["truth"]["left_bin"] for r in att)
+    assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it
 
 
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
