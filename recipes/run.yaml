@@ -22,10 +22,11 @@ buffer: true             # the pose buffer (on/off: the paper's With / No Memory
 masked: true             # masked time: perceive and plan the next pick while the robot moves
 recheck: true            # masked time: that plan's frame was taken before the pick that ran meanwhile; before it runs,
                          #   check its grasp against the frame taken after that pick (the target still there, nothing
-                         #   new in the gripper's way: stage 1 again in both frames' voxels, no perception, ~25 ms the
+                         #   new in the gripper's way: stage 1 again in both frames' voxels, no perception, ~45 ms the
                          #   robot waits), and plan again in that frame where it fails (from a fresh frame if nothing is
                          #   feasible there). Part B, 10 min: about half the plans are planned again; success 90.5-91.4 %
-                         #   at 681-717 MPPH (off: 89.6 %, 720). Made again from a fresh frame instead: 93.1 % at 566 MPPH
+                         #   at 681-717 MPPH (off: 89.6 %, 720). Made again from a fresh frame instead: 93.1 % at 566 MPPH.
+                         #   30 min: plans that held 90.4 %, planned again 90.8 %: no gain in success measured yet
 device: null             # maskrcnn: cpu | cuda; null: cuda when available
 compute_clock: wall      # a job's compute as the robot waits for it: wall | thread (the worker thread's CPU
                          #   time: on a shared, loaded machine, what a dedicated one would take)

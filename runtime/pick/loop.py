@@ -21,7 +21,7 @@ stay voxels. A failed grasp, which may have disturbed the bin, discards the over
 and restarts from a fresh frame, and so does (a guard) a plan whose target still lies
 within `disturb_radius` of the part just picked. With `recheck`, before an overlapped plan
 runs it is checked against the frame taken after the pick before it (the worker's stage-1
-check of its grasp in that frame's voxels, ~25 ms on the critical path); a plan the frame
+check of its grasp in that frame's voxels, ~45 ms on the critical path in a full bin); a plan the frame
 refutes is dropped unexecuted and planned again in that frame (the earlier scene's targets,
 the new voxels), or, where nothing is feasible there, from a fresh frame. When the pipeline is empty (the start,
 after a failure or an early exit) the robot waits for the plan of a fresh frame and then
