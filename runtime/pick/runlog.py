@@ -155,6 +155,7 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
     c = counts(records)
     plans = [r["planning_ms"] for r in records if r.get("planning_ms") is not None]
     cpu_plans = [r["planning_cpu_ms"] for r in records if r.get("planning_cpu_ms") is not None]
+    rechecks = [r for r in records if r["kind"] == "recheck"]
     jobs = [r for r in records if r["kind"] != "recheck"]  # a frame's perception and plan (a recheck costs tens of ms)
     compute = [r["compute_s"] for r in jobs if r.get("compute_s") is not None]
     attempts = [r for r in records if r["kind"] == "attempt"]
@@ -175,9 +176,9 @@ def summary(records: Sequence[dict[str, Any]], wall_s: float, window_s: float) -
         "compute_cpu_s_p50": percentile([r["compute_cpu_s"] for r in jobs if r.get("compute_cpu_s") is not None], 50),
         "load_average": [r.get("load_average") for r in records if r["kind"] in ("start", "end")],
         "robot_wait_s": float(sum(r.get("wait_s", 0.0) for r in records)),
-        "rechecks": dict(Counter(r["outcome"] for r in records if r["kind"] == "recheck")),
-        "recheck_ms_p50": percentile([r["recheck_ms"] for r in records if r["kind"] == "recheck"], 50),
-        "recheck_ms_p95": percentile([r["recheck_ms"] for r in records if r["kind"] == "recheck"], 95),
+        "rechecks": dict(Counter(r["outcome"] for r in rechecks)),
+        "recheck_ms_p50": percentile([r["recheck_ms"] for r in rechecks], 50),
+        "recheck_ms_p95": percentile([r["recheck_ms"] for r in rechecks], 95),
         "motion_s": float(sum(r.get("motion_s", 0.0) for r in records)),
         "stopped": end[-1].get("reason") if end else "no end record (the run was killed)",
         "window_minutes": window_s / 60,

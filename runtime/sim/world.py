@@ -84,12 +84,12 @@ class World:
         T = transform(axis_angle((0, 0, 1), yaw), (*b.center, float(cfg.table.top_z) + float(b.floor)))
         o = [float(v) for v in b.outer]
         self.bin = BinGeometry(T, (o[0] - 2 * b.wall, o[1] - 2 * b.wall, o[2] - b.floor), float(b.wall), float(b.floor))
+        self._tray = np.asarray(cfg.place.center, dtype=np.float64), np.asarray(cfg.place.size, dtype=np.float64) / 2
         self.parts: dict[int, int] = {}  # part id -> body id
         self._awake: dict[int, float] = {}
         self._pid: dict[int, int] = {}
         self._steps = 0
-        self.removed: list[int] = []  # part ids that left the bin (released over the tray)
-        self.landed: dict[int, str] = {}  # removed part id -> "tray" | "table": where it was falling to
+        self.landed: dict[int, str] = {}  # part id that left the bin -> "tray" | "table": where it was falling to
         self.static: dict[int, str] = {}  # body id -> "table" | "bin" | "place"
         self.robot: int | None = None
 
@@ -120,7 +120,7 @@ class World:
         pb.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=int(self.cfg.physics.solver_iterations),
                                      deterministicOverlappingPairs=1, physicsClientId=c)
         self.time = 0.0
-        self.parts, self.removed, self.static, self.landed = {}, [], {}, {}
+        self.parts, self.static, self.landed = {}, {}, {}
         self._awake: dict[int, float] = {}  # awake part id -> clock time it last moved
         self._pid: dict[int, int] = {}  # body id -> part id
         self._steps = 0
@@ -364,9 +364,9 @@ class World:
 
     def remove_delivered(self) -> list[int]:
         """Remove awake parts that left the bin's footprint, held by nothing (dropped on the
-        tray, or on the table: `landed`, by where they are over); their ids, also appended to `removed`."""
+        tray, or on the table: `landed`, by where they are over); their ids."""
         out = []
-        tray_c, tray_half = np.asarray(self.cfg.place.center, dtype=np.float64), np.asarray(self.cfg.place.size) / 2
+        tray_c, tray_half = self._tray
         for pid in list(self._awake):
             body = self.parts[pid]
             centre = np.array(pb.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
@@ -378,5 +378,9 @@ class World:
             self.remove(pid)
             out.append(pid)
             self.landed[pid] = "tray" if np.all(np.abs(centre[:2] - tray_c) <= tray_half) else "table"
-        self.removed += out
         return out
+
+    @property
+    def removed(self) -> list[int]:
+        """Part ids that left the bin, in that order."""
+        return list(self.landed)
