@@ -1,4 +1,4 @@
-"""`pickalo run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] out=DIR`.
+"""`pickalo run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] [recheck=on|off] out=DIR`.
 
 Runs the pick loop (recipes/run.yaml) with a live status line, then writes DIR/run.jsonl,
 DIR/summary.json, DIR/run.yaml (the resolved recipe) and DIR/report.png.
@@ -22,7 +22,7 @@ from pickalo.runtime.pick.loop import LoopConfig, PickLoop
 from pickalo.runtime.pick.report import violin_figure
 from pickalo.runtime.pick.runlog import RUNLOG, SUMMARY, RunLog
 
-SWITCHES = ("buffer", "masked")
+SWITCHES = ("buffer", "masked", "recheck")
 
 
 def _switch(arg: str) -> str:
@@ -62,7 +62,8 @@ def main(args: list[str]) -> int:
     loop_cfg = LoopConfig.from_recipe(cfg)
     t = time.perf_counter()
     console.print(f"[bold]pickalo run[/] cell={cfg.cell.name} bundle={cfg.bundle} segmenter={cfg.segmenter} depth={cfg.depth} "
-                  f"buffer={'on' if cfg.buffer else 'off'} masked={'on' if cfg.masked else 'off'} minutes={cfg.minutes} -> {out}/")
+                  f"buffer={'on' if cfg.buffer else 'off'} masked={'on' if cfg.masked else 'off'} "
+                  f"recheck={'on' if cfg.recheck else 'off'} minutes={cfg.minutes} -> {out}/")
     with console.status("building the cell (a full simulated bin settles in a minute or two) ..."):
         run = build(cfg)
     try:

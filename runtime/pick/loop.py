@@ -85,6 +85,7 @@ class LoopConfig:
     def from_recipe(cls, cfg: Any) -> LoopConfig:
         c = to_plain(cfg)
         try:
+            switches = {k: c[k] for k in ("masked", "recheck")}
             on_fault = {k: str(c["faults"][k]) for k in FAULTS}
             out = cls(bool(c["masked"]), bool(c["recheck"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
                       Verification.from_recipe(c["verify"]), on_fault, int(c["faults"]["max_in_row"]),
@@ -93,6 +94,8 @@ class LoopConfig:
                       int(c["faults"]["recover_tries"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"run recipe lacks or mistypes {e}; see recipes/run.yaml") from e
+        if odd := {k: v for k, v in switches.items() if not isinstance(v, bool)}:
+            raise ConfigError(f"run recipe: {', '.join(odd)} is true or false (on / off), got {odd}")
         bad = {k: v for k, v in on_fault.items() if v not in ACTIONS}
         if bad:
             raise ConfigError(f"run recipe faults: each of {FAULTS} is one of {ACTIONS}, got {bad}")

@@ -302,6 +302,17 @@ def test_out_of_range_recovery_settings_are_refused(bad):
         LoopConfig.from_recipe(compose("run", [bad]))
 
 
+@pytest.mark.parametrize("bad", ["recheck=maybe", "masked=2"])
+def test_a_switch_that_is_not_true_or_false_is_refused(bad):
+    from pickalo.runtime.config import compose
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.pick.loop import LoopConfig
+
+    assert LoopConfig.from_recipe(compose("run", ["recheck=false"])).recheck is False
+    with pytest.raises(ConfigError, match=bad.split("=")[0] + " is true or false"):
+        LoopConfig.from_recipe(compose("run", [bad]))
+
+
 def test_an_unreachable_viewpoint_is_skipped_and_none_reachable_stops_the_run(tmp_path):
     s, rec, _, _ = run(tmp_path / "one", True, 1.0, unreachable={0})  # the first viewpoint handed out
     skipped = [r for r in rec if r["kind"] == "unreachable"]
