@@ -26,12 +26,12 @@ parts:
 sim:
 	$(PICKALO) sim $(call args,bundle out parts seed) $(ARGS)
 
-# make run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] out=DIR
+# make run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] [recheck=on|off] [segmenter=maskrcnn|oracle] [poses=estimator|oracle] out=DIR
 # Without bundle=, sample part B is onboarded first (cached after the first time; the quick profile).
 run:
 	$(if $(bundle),,@test -f work/parts/part_b.stl || $(PICKALO) parts)
 	$(if $(bundle),,$(PICKALO) object obj=work/parts/part_b.stl)
-	$(PICKALO) run $(call args,cell bundle minutes parts buffer depth masked segmenter seed out) $(ARGS)
+	$(PICKALO) run $(call args,cell bundle minutes parts buffer depth masked recheck segmenter poses seed out) $(ARGS)
 
 # make report RUNS="runs/a runs/b" [out=report.png] [window=5] [minutes=M]
 report:

@@ -1,4 +1,5 @@
-"""`pickalo run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] [recheck=on|off] out=DIR`.
+"""`pickalo run [cell=sim] [bundle=...] [minutes=M] [parts=N] [buffer=on|off] [depth=raw|sgbm] [masked=on|off] [recheck=on|off]
+[segmenter=maskrcnn|oracle] [poses=estimator|oracle] out=DIR`.
 
 Runs the pick loop (recipes/run.yaml) with a live status line, then writes DIR/run.jsonl,
 DIR/summary.json, DIR/run.yaml (the resolved recipe) and DIR/report.png.
@@ -61,13 +62,13 @@ def main(args: list[str]) -> int:
         raise InputError(f"{out / RUNLOG} already holds a run; choose another out= directory or delete it")
     loop_cfg = LoopConfig.from_recipe(cfg)
     t = time.perf_counter()
-    console.print(f"[bold]pickalo run[/] cell={cfg.cell.name} bundle={cfg.bundle} segmenter={cfg.segmenter} depth={cfg.depth} "
+    console.print(f"[bold]pickalo run[/] cell={cfg.cell.name} bundle={cfg.bundle} segmenter={cfg.segmenter} poses={cfg.poses} depth={cfg.depth} "
                   f"buffer={'on' if cfg.buffer else 'off'} masked={'on' if cfg.masked else 'off'} "
                   f"recheck={'on' if cfg.recheck else 'off'} minutes={cfg.minutes} -> {out}/")
     with console.status("building the cell (a full simulated bin settles in a minute or two) ..."):
         run = build(cfg)
     try:
-        info = {"bundle": run.bundle.name, "segmenter": cfg.segmenter, "depth": cfg.depth, "buffer": bool(cfg.buffer),
+        info = {"bundle": run.bundle.name, "segmenter": cfg.segmenter, "poses": cfg.poses, "depth": cfg.depth, "buffer": bool(cfg.buffer),
                 "compute_clock": cfg.compute_clock,
                 "cell": cfg.cell.name}
         if run.sim is not None:

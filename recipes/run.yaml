@@ -17,6 +17,9 @@ parts: null              # simulation: parts dropped into the bin (null: the cel
 seed: null               # simulation: the bin's seed (null: the cell recipe's)
 segmenter: maskrcnn      # maskrcnn: the bundle's detector | oracle: the simulator's masks (sim ablations only)
 oracle_min_pixels: 100   # oracle: visible parts smaller than this are not segments
+poses: estimator         # estimator: perception.pose (geometric) | oracle: the simulator's pose of the part under each mask
+                         #   (sim ablations only: what grasping, planning and the physics allow with exact poses)
+oracle_min_overlap: 0.5  # poses=oracle: a mask is the part covering at least this fraction of it (else no pose)
 depth: raw               # raw (the D435i's own depth) | sgbm (stereo on the IR pair; our CPU stand-in for BridgeDepth) | bridgedepth
 buffer: true             # the pose buffer (on/off: the paper's With / No Memory)
 masked: true             # masked time: perceive and plan the next pick while the robot moves

@@ -245,7 +245,8 @@ class GraspPlanner:
             raise ConfigError(f"motion.relaxed lists unknown categories {sorted(self.relaxed - ALL)}; known: {CATEGORIES}")
         self.kin, self.world, self.gripper, self.candidates = kin, world, gripper, candidates
         self.openings = np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max)  # during the approach
-        self.late = candidates.shallow() if shallow_last else None  # (M,) tried after the rest of the cut
+        self.shallow = candidates.shallow()  # (M,) carried at motion.shallow_carry_speed
+        self.late = self.shallow if shallow_last else None  # (M,) tried after the rest of the cut
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)
@@ -417,14 +418,15 @@ class GraspPlanner:
         lowest = float((targets.poses[p][:3, :3] @ w.part_vertices.T)[2].min() + targets.poses[p][2, 3])
         T_lift = T.copy()
         T_lift[:3, 3] -= GRAVITY * max(self.lift, self.rim_z + self.rim_clearance - lowest)
-        lift = mp.straight("lift", approach.end, T_lift, check, mp.cfg.lift_speed, tolerance=mp.cfg.lift_tolerance)
+        carry = mp.cfg.shallow_carry_speed if self.shallow[m] else 1.0  # less pad on the part: gentler accelerations
+        lift = mp.straight("lift", approach.end, T_lift, check, min(mp.cfg.lift_speed, carry), tolerance=mp.cfg.lift_tolerance)
         if lift is None:
             return "stage2: lift blocked"
         w.hold(p, T_tcp_obj)
         q_place = self.kin.ik(self.place_for(self.kin.fk(lift.end)), lift.end)
         if q_place is None:
             return "stage2: place pose unreachable"
-        to_place = mp.free("to_place", lift.end, q_place, check)
+        to_place = mp.free("to_place", lift.end, q_place, check, carry)
         if to_place is None:
             return "stage2: no motion to the place pose"
         w.hold(None)

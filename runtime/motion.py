@@ -48,6 +48,7 @@ class MotionConfig:
     same_branch: float
     approach_speed: float
     lift_speed: float
+    shallow_carry_speed: float
 
     @classmethod
     def from_recipe(cls, cfg: Any) -> MotionConfig:
@@ -120,18 +121,18 @@ class MotionPlanner:
             return None
         return Motion(phase, W, speed, tr.duration)
 
-    def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str]) -> Motion | None:
-        """A collision-free motion between two configurations (None: none found in time)."""
+    def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0) -> Motion | None:
+        """A collision-free motion between two configurations at `speed` (None: none found in time)."""
         check = frozenset(check)
         q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
         self.check = check
         if not (self.valid(q_from) and self.valid(q_to)):
             return None
-        direct = self.checked(phase, np.stack([q_from, q_to]), check)
+        direct = self.checked(phase, np.stack([q_from, q_to]), check, speed)
         if direct is not None:
             return direct
         path = self._rrt(q_from, q_to, check)
-        return None if path is None else self.checked(phase, path, check)
+        return None if path is None else self.checked(phase, path, check, speed)
 
     def _rrt(self, q_from: F64, q_to: F64, check: frozenset) -> F64 | None:
         self.check = check

@@ -37,6 +37,7 @@ from pickalo.runtime.symmetric import centre, pose_error
 from pickalo.runtime.viewpoints import Viewpoints
 
 SEGMENTERS = ("maskrcnn", "oracle")
+POSES = ("estimator", "oracle")
 
 
 @dataclass
@@ -124,13 +125,15 @@ def compute_timer(clock: str) -> Callable[[], float]:
 def build(cfg: Any) -> Run:
     if cfg.segmenter not in SEGMENTERS:
         raise ConfigError(f"segmenter={cfg.segmenter!r}: one of {', '.join(SEGMENTERS)}")
+    if cfg.poses not in POSES:
+        raise ConfigError(f"poses={cfg.poses!r}: one of {', '.join(POSES)}")
     timer = compute_timer(cfg.compute_clock)
     bundle = bundle_for(cfg.bundle, cfg.segmenter)
     if cfg.cell.name != "sim":
         raise ConfigError(f"cell={cfg.cell.name!r}: only the simulated cell (cell=sim) exists so far; "
                           "the real cell's drivers come with a later issue")
     from pickalo.runtime.sim.cell import SimCell
-    from pickalo.runtime.sim.oracle import OracleSegmenter
+    from pickalo.runtime.sim.oracle import OraclePoseEstimator, OracleSegmenter
 
     model = PartModel.from_bundle(bundle)
     scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
@@ -146,7 +149,9 @@ def build(cfg: Any) -> Run:
         static, T_world_bin, rim_z = cell_geometry(cfg.cell)
         seed = int(cfg.planning.seed)
         perception = Perception(
-            make_depth_estimator(p.depth), segmenter, make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
+            make_depth_estimator(p.depth), segmenter,
+            OraclePoseEstimator(sim.truth, float(cfg.oracle_min_overlap)) if cfg.poses == "oracle"
+            else make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
         grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)

@@ -13,7 +13,9 @@ from pickalo.cli.perceive import run
 from pickalo.runtime.config import compose
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.segmenter import Instances
-from pickalo.runtime.sim.oracle import OracleSegmenter
+from pickalo.runtime.geometry import axis_angle, transform
+from pickalo.runtime.sim.camera import Truth
+from pickalo.runtime.sim.oracle import OraclePoseEstimator, OracleSegmenter
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +64,29 @@ def test_oracle_segmenter_returns_the_visible_parts_largest_first():
     assert inst.masks[0].sum() == 800 and inst.boxes[1].tolist() == [0, 0, 10, 10]
     with pytest.raises(ValueError, match="frame captured last"):
         seg.segment(np.zeros((10, 10, 3), np.uint8))
+
+
+def test_oracle_poses_are_the_simulators_pose_of_the_part_under_each_mask():
+    label = np.zeros((40, 60), np.int32)
+    label[0:10, 0:10] = 3
+    label[20:40, 20:60] = 7
+    poses = {3: transform(axis_angle((0, 0, 1), 0.3), (0.1, 0.2, 0.0)), 7: transform(t=(-0.3, 0.0, 0.05))}
+    T_world_cam = transform(axis_angle((1, 0, 0), np.pi), (0.0, 0.0, 0.5))
+    truth = Truth(np.zeros((40, 60), np.float32), label, poses, T_world_cam, np.eye(4))
+    part_7 = np.zeros((40, 60), bool)
+    part_7[18:40, 18:60] = True  # a detector's mask: a little wider than the part (80 % of it is part 7)
+    mixed = np.zeros((40, 60), bool)
+    mixed[0:10, 0:30] = True  # a third of it part 3: no part covers half of it
+    background = np.zeros((40, 60), bool)
+    background[12:16, 40:50] = True
+    est = OraclePoseEstimator(lambda: truth, min_overlap=0.5).estimate(None, truth.depth, np.eye(3),
+                                                                        [background, part_7, mixed, label == 3])
+    assert [(e.instance, e.info["part"]) for e in est] == [(1, 7), (3, 3)]
+    for e in est:
+        np.testing.assert_allclose(T_world_cam @ e.T_cam_obj, poses[e.info["part"]], atol=1e-12)
+        assert e.score == 1.0
+    with pytest.raises(ValueError, match="captured last"):
+        OraclePoseEstimator(lambda: truth, 0.5).estimate(None, truth.depth, np.eye(3), [np.zeros((4, 4), bool)])
 
 
 def test_perceive_refuses_bad_arguments(tmp_path):

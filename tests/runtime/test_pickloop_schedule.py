@@ -313,6 +313,17 @@ def test_a_switch_that_is_not_true_or_false_is_refused(bad):
         LoopConfig.from_recipe(compose("run", [bad]))
 
 
+@pytest.mark.parametrize("bad", ["segmenter=truth", "poses=exact"])
+def test_an_unknown_segmenter_or_pose_source_is_refused_before_the_cell_is_built(bad):
+    from pickalo.runtime.config import compose
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.pick.build import build
+
+    key, value = bad.split("=")
+    with pytest.raises(ConfigError, match=f"{key}='{value}': one of"):
+        build(compose("run", [bad]))
+
+
 def test_an_unreachable_viewpoint_is_skipped_and_none_reachable_stops_the_run(tmp_path):
     s, rec, _, _ = run(tmp_path / "one", True, 1.0, unreachable={0})  # the first viewpoint handed out
     skipped = [r for r in rec if r["kind"] == "unreachable"]

@@ -127,6 +127,29 @@ def test_shallow_grasps_are_a_fallback_when_the_recipe_says_so(shallow_last):
     assert plan is not None and plan.grasp_id == "shallow"
 
 
+def test_a_shallow_grasp_is_lifted_and_carried_at_the_recipes_gentler_speed():
+    """The same two grasps without the cut's order: the shallow one wins, and its lift and transport are timed at
+    motion.shallow_carry_speed (accelerations x its square); the deep one's at the arm's full speed."""
+    from planning_cell import LENGTH
+
+    down = frame((0, 0, -1), (1, 0, 0))
+    top = LENGTH / 2
+    T = np.stack([down @ transform(t=(0, 0, -(top - 0.003))), down @ transform(t=(0, 0, -(top - 0.012)))])
+    planning, _, _ = recipes()
+    plans = {}
+    for first, depth in (("shallow", [-0.012, -0.008]), ("deep", [-0.008, -0.012])):
+        edited = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "shallow_last": False},
+                                            "motion": {"shallow_carry_speed": 0.5}})
+        cell = make_cell(edited, (T, np.full(2, 0.036), np.array([first, "other"])), SymmetryGroup(), depth=np.array(depth))
+        plan, _ = cell.planner.plan(make_scene((cell.T_world_bin @ transform(t=(0, 0, top)))[None], static=cell.static), cell.home)
+        assert plan is not None and plan.grasp_id == first
+        plans[first] = plan
+    for phase in ("lift", "to_place"):
+        assert plans["shallow"].phase(phase).speed == 0.5 and plans["deep"].phase(phase).speed == 1.0
+    assert plans["shallow"].phase("approach").speed == plans["deep"].phase("approach").speed == planning.motion.approach_speed
+    assert plans["shallow"].phase("to_place").duration > 1.5 * plans["deep"].phase("to_place").duration
+
+
 def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     """Only parts low in the ranking are graspable: the cut stops the search; with the whole
     list allowed, the planner reaches them."""
