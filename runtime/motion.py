@@ -54,9 +54,13 @@ class MotionConfig:
     def from_recipe(cls, cfg: Any) -> MotionConfig:
         c = to_plain(cfg)
         try:
-            return cls(**{k: float(c[k]) for k in cls.__dataclass_fields__})
+            out = cls(**{k: float(c[k]) for k in cls.__dataclass_fields__})
         except KeyError as e:
             raise ConfigError(f"planning recipe section motion lacks {e}; see recipes/planning/default.yaml") from e
+        speeds = {k: getattr(out, k) for k in ("approach_speed", "lift_speed", "shallow_carry_speed")}
+        if bad := {k: v for k, v in speeds.items() if not 0 < v <= 1}:
+            raise ConfigError(f"planning motion: speeds are fractions of the arm's limits, in (0, 1]; got {bad}")
+        return out
 
 
 @dataclass(frozen=True)

@@ -150,6 +150,17 @@ def test_a_shallow_grasp_is_lifted_and_carried_at_the_recipes_gentler_speed():
     assert plans["shallow"].phase("to_place").duration > 1.5 * plans["deep"].phase("to_place").duration
 
 
+@pytest.mark.parametrize("bad", [0.0, 1.5])
+def test_a_carry_speed_outside_the_arms_limits_is_refused(bad):
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.motion import MotionConfig
+
+    planning, _, _ = recipes()
+    assert MotionConfig.from_recipe(planning.motion).shallow_carry_speed == 0.5
+    with pytest.raises(ConfigError, match=r"in \(0, 1\]; got \{'shallow_carry_speed'"):
+        MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"shallow_carry_speed": bad}))
+
+
 def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     """Only parts low in the ranking are graspable: the cut stops the search; with the whole
     list allowed, the planner reaches them."""
