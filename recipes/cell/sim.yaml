@@ -67,6 +67,8 @@ gripper:                 # the simulated fingers (geometry, stroke and force: th
   pad_patch_radius: 0.005  # m: a pressed pad touches the part over a patch this big (its torsional friction)
   coupling_force: 10000.0  # N: the linkage coupling the fingers (a gear constraint) holds them level up to this
   speed: 0.15            # m/s opening / closing speed (Robotiq 2F-85: 0.02-0.15)
+  contact_fraction: 0.25 # closing fingers that slow below this fraction of that speed have met the part: from then on
+                         #   the grip force itself squeezes (a velocity motor left pushing sank the pads 1.5 mm into it)
   stall_speed: 0.005     # m/s: fingers slower than this have stopped (on a part or closed); the pads
                          #   creep at 2-5 mm/s for a while on a part that settles between them
   settle_time: 0.05      # s the fingers must stay stalled before close() / open() returns

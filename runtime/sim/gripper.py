@@ -1,10 +1,13 @@
 """The simulated two-finger gripper: physical fingers under force control, and its encoders.
 
 Each finger is a prismatic link of the robot body (sim/robot.py). Closing, velocity motors
-capped at the grip force move both at the recipe's speed until they stall against a part or
-reach the fully closed stop; then the grip force itself is applied as the joints' force,
-because a stalled velocity motor is one more row of the contact solver and at 20 iterations
-squeezed with ~45 N whatever its limit. A gear constraint couples the fingers as the 2F-85's
+capped at the grip force move both at the recipe's speed until the pads meet something (the
+moving fingers slow below `contact_fraction` of that speed) or reach the fully closed stop;
+then the grip force itself is applied as the joints' force until they stall, because a
+velocity motor pressing on a part is one more row of the contact solver: at 20 iterations it
+squeezed with ~45 N whatever its limit, and left pushing past contact it sank the pads ~1.5 mm
+into the part's hull, which sprang back ~2.5 mm once the force took over (most of part B's
+5 mm flange rim). A gear constraint couples the fingers as the 2F-85's
 linkage does: uncoupled, two fingers pressing against each other through a held part let the
 pair drift sideways (~5 mm/s) and the part creep out of the grip. The pads are compliant
 rubber touching a part over a patch, whose torsional friction (2/3 mu N a for a disc of
@@ -38,9 +41,10 @@ class SimGripper:
     def __init__(self, world: World, robot: SimRobot, model: Gripper, cfg: Any) -> None:
         bad = [k for k in ("pad_friction", "coupling_force", "speed") if not float(cfg[k]) > 0]
         bad += [] if float(cfg.pad_patch_radius) >= 0 else ["pad_patch_radius"]
+        bad += [] if 0 < float(cfg.contact_fraction) < 1 else ["contact_fraction"]
         if bad:
             raise ConfigError(f"cell recipe gripper: {', '.join(f'{k}={cfg[k]}' for k in bad)} out of range "
-                              "(friction, coupling force and speed > 0, pad_patch_radius >= 0)")
+                              "(friction, coupling force and speed > 0, pad_patch_radius >= 0, contact_fraction in (0, 1))")
         self.world, self.robot, self.model, self.cfg = world, robot, model, cfg
         self.closed = False
         self.squeeze = 0.0  # N per pad, applied as the motor's force while the fingers hold a part
@@ -97,6 +101,20 @@ class SimGripper:
         w, v = self._state()
         self._log.append((self.world.time, w, v))
 
+    def _run_until_contact(self) -> None:
+        """Step while the closing fingers move freely: until, once up to speed, they slow below `contact_fraction` of
+        it (or never got up to speed within `settle_time`: they started on the part), or a full stroke's time passed."""
+        w, v_cmd = self.world, float(self.cfg.speed)
+        fraction, hold = float(self.cfg.contact_fraction), float(self.cfg.settle_time)
+        t0, moving = w.time, False
+        limit = (self.model.stroke_max - self.model.stroke_min) / v_cmd + hold
+        while w.time - t0 < limit:
+            w.step(1)
+            v = self._state()[1]
+            moving = moving or v > 0.5 * v_cmd
+            if (moving and v < fraction * v_cmd) or (not moving and w.time - t0 >= hold):
+                return
+
     def _run_until_stalled(self) -> None:
         """Step until both fingers have stopped for `settle_time` (or a full stroke's time passed)."""
         w = self.world
@@ -136,8 +154,9 @@ class SimGripper:
         f = float(np.clip(force, self.model.force_min, self.model.force_max))
         self._drive(-1.0, f)
         self.closed = True
-        self._run_until_stalled()
+        self._run_until_contact()
         self._hold(f)
+        self._run_until_stalled()
 
     def width(self) -> float:
         return self._state()[0]

@@ -106,11 +106,12 @@ def test_a_scripted_grasp_lifts_the_part_and_the_encoder_reads_its_width(recipe,
     try:
         T0, width, t_lift, moves = grasp(cell)
         assert all(m.completed and not m.collisions for m in moves), [m.collisions for m in moves]
-        assert abs(width - 0.030) < 0.0015  # the part's 30 mm side
+        assert abs(width - 0.032) < 0.0015  # the part's 30 mm side on Bullet's 1 mm margin of each hull (see below)
         T1 = cell.world.part_pose(1)
         assert T1[2, 3] - T0[2, 3] > 0.2  # lifted with the gripper
         # Held with the full grip force, the pads rest on Bullet's 1 mm collision margin of each hull:
-        # the encoder reads ~2 mm more than the part (closing, the fingers briefly press into it).
+        # the encoder reads ~2 mm more than the part, once closed as all the way up (the grip force squeezes from the
+        # first contact: a velocity motor left pushing pressed the pads ~1.5 mm into the part, then let go).
         assert abs(cell.gripper.width() - 0.032) < 0.0015 and abs(cell.gripper.velocity()) < 0.005
         trace = cell.gripper.trace(t_lift)
         assert len(trace) > 50 and np.all(trace[:, 1] > 0.025)  # held all the way up
