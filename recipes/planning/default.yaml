@@ -67,10 +67,11 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
                            #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way
                            #   (cell physics.wake_force); since, none in 10 oracle minutes (part B, full bin: 737 -> 780 MPPH)
   lift_speed: 1.0          # ... and for the lift out of it
-  shallow_carry_speed: 0.5 # ... and for the lift and the transport of a shallow grasp (grasps.depth_offset's later entries:
-                           #   part B's 3 mm of pad across its 5 mm flange rim). Part B, exact poses (poses=oracle), 10 min:
-                           #   1.0 -> shallow grasps 74 % (11 of 42 fell in the transport), SR 83 %, 687 MPPH; 0.5 -> 91 %
-                           #   (2 fell), SR 96 %, 721 MPPH (the lift and transport take longer, fewer picks are lost)
+  shallow_carry_speed: 1.0 # ... and for the lift and the transport of a shallow grasp (grasps.depth_offset's later entries:
+                           #   part B's 3 mm of pad across its 5 mm flange rim): 0.5 makes such a pick ~1.2 s longer. Part B,
+                           #   exact poses (poses=oracle), 10 min: with the sim gripper that sank its pads into the part, 1.0
+                           #   -> shallow grasps 74 %, SR 83 %, 687 MPPH; 0.5 -> 91 %, 96 %, 721. With the pads squeezing from
+                           #   first contact (cell.gripper.contact_fraction): 1.0 -> 85 %, 93.1 %, 808; 0.5 -> 86 %, 94.0 %, 756
   relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched)
 
 viewpoints:                # camera poses on a hemisphere over the bin (paper, Pose Camera selection)

@@ -156,7 +156,7 @@ def test_a_carry_speed_outside_the_arms_limits_is_refused(bad):
     from pickalo.runtime.motion import MotionConfig
 
     planning, _, _ = recipes()
-    assert MotionConfig.from_recipe(planning.motion).shallow_carry_speed == 0.5
+    assert MotionConfig.from_recipe(planning.motion).shallow_carry_speed == 1.0
     with pytest.raises(ConfigError, match=r"in \(0, 1\]; got \{'shallow_carry_speed'"):
         MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"shallow_carry_speed": bad}))
 
