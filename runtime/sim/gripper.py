@@ -102,18 +102,19 @@ class SimGripper:
         self._log.append((self.world.time, w, v))
 
     def _run_until_contact(self) -> None:
-        """Step while the closing fingers move freely: until, once up to speed, they slow below `contact_fraction` of
-        it (or never got up to speed within `settle_time`: they started on the part), or a full stroke's time passed."""
-        w, v_cmd = self.world, float(self.cfg.speed)
-        fraction, hold = float(self.cfg.contact_fraction), float(self.cfg.settle_time)
+        """Step while the closing fingers move freely: until, once faster than `contact_fraction` of their speed, they
+        slow below it again (or never got that fast within `settle_time`: they started on the part), or a full
+        stroke's time passed."""
+        w, hold = self.world, float(self.cfg.settle_time)
+        slow = float(self.cfg.contact_fraction) * float(self.cfg.speed)
         t0, moving = w.time, False
-        limit = (self.model.stroke_max - self.model.stroke_min) / v_cmd + hold
+        limit = (self.model.stroke_max - self.model.stroke_min) / float(self.cfg.speed) + hold
         while w.time - t0 < limit:
             w.step(1)
-            v = self._state()[1]
-            moving = moving or v > 0.5 * v_cmd
-            if (moving and v < fraction * v_cmd) or (not moving and w.time - t0 >= hold):
+            fast = self._state()[1] > slow
+            if not fast and (moving or w.time - t0 >= hold):
                 return
+            moving = moving or fast
 
     def _run_until_stalled(self) -> None:
         """Step until both fingers have stopped for `settle_time` (or a full stroke's time passed)."""
