@@ -127,6 +127,8 @@ def build(cfg: Any) -> Run:
         raise ConfigError(f"segmenter={cfg.segmenter!r}: one of {', '.join(SEGMENTERS)}")
     if cfg.poses not in POSES:
         raise ConfigError(f"poses={cfg.poses!r}: one of {', '.join(POSES)}")
+    if not 0 < float(cfg.oracle_min_overlap) <= 1:
+        raise ConfigError(f"oracle_min_overlap={cfg.oracle_min_overlap}: a fraction of a mask, in (0, 1]")
     timer = compute_timer(cfg.compute_clock)
     bundle = bundle_for(cfg.bundle, cfg.segmenter)
     if cfg.cell.name != "sim":

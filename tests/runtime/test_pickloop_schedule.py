@@ -324,6 +324,16 @@ def test_an_unknown_segmenter_or_pose_source_is_refused_before_the_cell_is_built
         build(compose("run", [bad]))
 
 
+@pytest.mark.parametrize("bad", ["0", "1.5"])
+def test_an_oracle_overlap_outside_0_1_is_refused_before_the_cell_is_built(bad):
+    from pickalo.runtime.config import compose
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.pick.build import build
+
+    with pytest.raises(ConfigError, match=r"oracle_min_overlap=.*in \(0, 1\]"):
+        build(compose("run", [f"oracle_min_overlap={bad}"]))
+
+
 def test_an_unreachable_viewpoint_is_skipped_and_none_reachable_stops_the_run(tmp_path):
     s, rec, _, _ = run(tmp_path / "one", True, 1.0, unreachable={0})  # the first viewpoint handed out
     skipped = [r for r in rec if r["kind"] == "unreachable"]
