@@ -110,6 +110,12 @@ class PoseBuffer:
         need = int(self.cfg.min_observations) if self.cfg.enabled else 1
         return [t for t in self.tracks.values() if t.last_seen == self.iteration and t.observations >= need]
 
+    def confirmed(self) -> list[Track]:
+        """Tracks with at least `min_observations` samples, seen lately or not: what the next view's pose estimates
+        may start from (none without memory)."""
+        need = int(self.cfg.min_observations)
+        return [t for t in self.tracks.values() if t.observations >= need] if self.cfg.enabled else []
+
     # -- one view ------------------------------------------------------------------------
     def update(self, poses: Sequence[F64], scores: Sequence[float], view: ViewEvidence | None = None) -> list[Track]:
         """Add one view's world-frame estimates; returns the exposed tracks."""

@@ -20,6 +20,13 @@
    confusions noisy depth leaves: a plate's sides, a bracket's flip). The best pose gets a
    final, longer ICP on more points.
 
+With priors (poses the caller already trusts: the pose buffer's tracks that two views
+confirmed), a mask whose pixel under a prior's centroid it covers is first refined from the
+best-scoring such prior by the final ICP alone, and kept if that scores at least
+`prior_min_score`: ~12 ms instead of ~55 ms per mask, about as accurate as from scratch
+(each view still fits its own depth), and a flip the voting settles on in one view no
+longer replaces a part the buffer already knows. Otherwise it is estimated from scratch.
+
 The `PoseEstimator` protocol takes the plain arrays of one view, so a SAM-6D PEM port
 (which also wants RGB and the bundle's templates) fits the same seam.
 """
@@ -58,8 +65,12 @@ class PoseEstimator(Protocol):
     name: str
 
     def estimate(
-        self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask]
-    ) -> list[PoseEstimate]: ...
+        self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask],
+        priors: Sequence[F64] = (),
+    ) -> list[PoseEstimate]:
+        """One estimate per mask at most (`instance` its index); `priors`: T_cam_obj the caller already trusts,
+        which an estimator may start from."""
+        ...
 
 
 def backproject(depth: NDArray[np.float32], K: F64, v: NDArray, u: NDArray) -> F64:
@@ -353,7 +364,25 @@ class GeometricPoseEstimator:
         front = float((hit & seen & (z_m < z_o - s.tolerance)).sum() / max(int((hit & seen).sum()), 1))
         return {"fit": fit, "front": front, "score": fit - s.front_weight * front}
 
-    def estimate_one(self, depth: NDArray[np.float32], K: F64, mask: Mask, instance: int) -> PoseEstimate | None:
+    def box(self, mask: Mask) -> tuple[int, int, int, int]:
+        """The mask's pixel box grown by score.margin_px (u0, v0, u1, v1), what a pose is scored over."""
+        v, u = np.nonzero(mask)
+        g, (h, w) = int(self.cfg.score.margin_px), mask.shape
+        return max(u.min() - g, 0), max(v.min() - g, 0), min(u.max() + g + 1, w), min(v.max() + g + 1, h)
+
+    def from_prior(self, P: F64, depth: NDArray[np.float32], K: F64, mask: Mask, box: tuple[int, int, int, int],
+                   priors: F64 | None) -> tuple[F64, dict[str, float]] | None:
+        """The best-scoring prior refined by the final ICP, if it scores at least prior_min_score."""
+        if priors is None or not len(priors):
+            return None
+        best = priors[int(np.argmax([self.score(T, depth, K, mask, box)["score"] for T in priors]))]
+        T = self.icp(P, best, int(self.cfg.icp.iterations))
+        s = self.score(T, depth, K, mask, box)
+        return (T, s) if s["score"] >= float(self.cfg.prior_min_score) else None
+
+    def estimate_one(self, depth: NDArray[np.float32], K: F64, mask: Mask, instance: int,
+                     priors: F64 | None = None) -> PoseEstimate | None:
+        """The mask's pose: from the `priors` (T_cam_obj) whose centroid it covers, else from scratch."""
         cfg = self.cfg
         t0 = time.perf_counter()
         P = self.observed(depth, K, mask)
@@ -361,16 +390,17 @@ class GeometricPoseEstimator:
             return None
         rng = np.random.default_rng(self.seed + instance)
         P_fine = P if len(P) <= cfg.max_points else P[rng.choice(len(P), int(cfg.max_points), replace=False)]
+        box = self.box(mask)
+        if (got := self.from_prior(P_fine, depth, K, mask, box, priors)) is not None:
+            T, s = got
+            return PoseEstimate(T, s["score"], instance, {**s, "points": len(P), "prior": True,
+                                                          "seconds": time.perf_counter() - t0})
         n_c = int(cfg.icp.coarse_points)
         P_coarse = P_fine if len(P_fine) <= n_c else P_fine[rng.choice(len(P_fine), n_c, replace=False)]
         poses, votes = self.vote(P)
         if not poses:
             return None
         hyps = self.cluster(poses, votes, int(cfg.hypotheses))
-        v, u = np.nonzero(mask)
-        g = int(cfg.score.margin_px)
-        h, w = depth.shape
-        box = (max(u.min() - g, 0), max(v.min() - g, 0), min(u.max() + g + 1, w), min(v.max() + g + 1, h))
         refined = list(self.icp(P_coarse, np.stack(hyps), int(cfg.icp.coarse_iterations)))
         scores = [self.score(T, depth, K, mask, box) for T in refined]
         best = int(np.argmax([s["score"] for s in scores]))
@@ -385,19 +415,28 @@ class GeometricPoseEstimator:
         s = self.score(T, depth, K, mask, box)
         if s["score"] < scores[best]["score"]:  # the long ICP may only keep or improve the pose
             T, s = refined[best], scores[best]
-        info = {**s, "points": len(P), "hypotheses": len(hyps), "seconds": time.perf_counter() - t0}
+        info = {**s, "points": len(P), "hypotheses": len(hyps), "prior": False, "seconds": time.perf_counter() - t0}
         return PoseEstimate(T, s["score"], instance, info)
 
     def estimate(
-        self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask]
+        self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask],
+        priors: Sequence[F64] = (),
     ) -> list[PoseEstimate]:
         if depth.ndim != 2:
             raise InputError(f"depth must be an (h, w) image, got shape {depth.shape}")
+        prior = np.asarray(priors, dtype=np.float64).reshape(-1, 4, 4)
+        c = centre(prior, self.model.centroid) if len(prior) else np.zeros((0, 3))
+        ahead = c[:, 2] > 0
+        uv = np.full((len(prior), 2), -1)
+        uv[ahead] = np.floor(c[ahead, :2] / c[ahead, 2:] @ K[:2, :2].T + K[:2, 2]).astype(int)
         out = []
         for i, mask in enumerate(masks):
             if mask.shape != depth.shape:
                 raise InputError(f"mask {i} has shape {mask.shape}, the depth {depth.shape}: they must match")
-            est = self.estimate_one(depth, K, mask, i)
+            h, w = mask.shape
+            on = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            on[on] = mask[uv[on, 1], uv[on, 0]]
+            est = self.estimate_one(depth, K, mask, i, prior[on])
             if est is not None and est.score >= self.cfg.min_score:
                 out.append(est)
         return out

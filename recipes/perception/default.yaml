@@ -65,6 +65,12 @@ pose:
     front_weight: 2.0    # weight of model surface seen in front of the observed depth
     margin_px: 6         # the box around the mask is grown by this
   min_score: 0.3         # estimates scoring below are dropped
+  prior_min_score: 0.5   # a mask the pose buffer's confirmed track explains (it covers the track's centroid) is refined
+                         #   from the track's pose alone (the final ICP: ~12 ms instead of ~55) if that scores at least
+                         #   this, else estimated from scratch (inf: always from scratch). Part B, a full bin: 33 of 60 masks
+                         #   had such a track; from it 0.2-3.3 mm and 0.5-3.5 deg off the truth, from scratch 0.2-2.0 mm
+                         #   and 0.2-3.0 deg; of 4 the voting got wrong (flipped, 20 mm off) 1 came out right, 3 scored
+                         #   below and went from scratch. Default perception, 10 min: job compute p50 3.9 -> 2.9 s
 rejection:
   enabled: true
   margin: 0.003          # m; reject when ||t_obj|| < ||t_BB|| - margin

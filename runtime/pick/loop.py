@@ -371,7 +371,7 @@ class PickLoop:
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
-                                    "poses", "rejected") if k in info},
+                                    "poses", "from_prior", "rejected") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
             rec["truth"] = gt
@@ -472,7 +472,7 @@ class PickLoop:
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
-                                    "instances", "poses") if k in info},
+                                    "instances", "poses", "from_prior") if k in info},
         }
         self.iteration += 1
         self.early_in_row += 1

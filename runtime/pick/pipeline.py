@@ -157,11 +157,12 @@ class Perception:
         K = self.rig.K_rgb
         masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:self.max_instances]]
         t, info["segment_s"] = tick(), tick() - t
-        est = self.poses.estimate(frame.rgb, depth, K, masks)
+        for track, reason in outcomes:  # first: a picked part's track (and its neighbours') is no prior
+            self.buffer.invalidate(track, reason)
+        T_cam_world = inverse(T_world_cam)
+        est = self.poses.estimate(frame.rgb, depth, K, masks, [T_cam_world @ tr.pose for tr in self.buffer.confirmed()])
         kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep]
         t, info["pose_s"] = tick(), tick() - t
-        for track, reason in outcomes:
-            self.buffer.invalidate(track, reason)
         tracks = self.buffer.update([T_world_cam @ e.T_cam_obj for e in kept], [e.score for e in kept],
                                     ViewEvidence(depth, K, T_world_cam))
         if busy is not None and tracks:  # the part being picked right now will be gone
@@ -193,6 +194,7 @@ class Perception:
         scene = self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen,
                                    occupied)
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
+                    from_prior=sum(bool(e.info.get("prior")) for e in est),
                     rejected=len(est) - len(kept), targets=len(targets), voxels=len(scene.voxels),
                     tracks=len(self.buffer.tracks))
         return scene, info

@@ -56,8 +56,9 @@ class OraclePoseEstimator:
     def __init__(self, truth: Callable[[], Truth], min_overlap: float) -> None:
         self.truth, self.min_overlap = truth, float(min_overlap)
 
-    def estimate(self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask]
-                 ) -> list[PoseEstimate]:
+    def estimate(self, rgb: NDArray[np.uint8] | None, depth: NDArray[np.float32], K: F64, masks: Sequence[Mask],
+                 priors: Sequence[F64] = ()) -> list[PoseEstimate]:
+        """The truth under each mask (`priors` change nothing: it is exact already)."""
         t = self.truth()
         T_cam_world = inverse(t.T_world_cam)
         out = []

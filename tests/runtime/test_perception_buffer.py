@@ -107,6 +107,10 @@ def test_exposure_needs_two_observations_and_the_latest_view():
     assert len(buf.tracks) == 2
     (a,) = [t for t in buf.update([A, B], [0.8, 0.7]) if errors(model, t.pose, A)[1] < 0.003]
     assert a.observations == 3 and conf_2 < a.confidence <= 1  # more views, more confidence
+    buf.update([], [])  # a view that sees neither: no longer exposed, still the next view's priors
+    assert buf.exposed() == [] and len(buf.confirmed()) == 2
+    buf.update([transform(random_rotation(rng), [-0.1, 0, 0.05])], [0.9])  # seen once: no prior yet
+    assert len(buf.confirmed()) == 2
 
 
 def test_picked_parts_and_free_space_invalidate_tracks():
@@ -172,3 +176,4 @@ def test_buffer_off_passes_every_estimate_through():
     assert len(out) == 2 and all(t.observations == 1 for t in out)
     assert np.allclose(out[0].pose, A)
     assert len(buf.update([A], [0.9])) == 1
+    assert buf.confirmed() == []  # no memory: no track is any view's prior

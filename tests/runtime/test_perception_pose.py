@@ -67,3 +67,45 @@ def test_too_few_points_give_no_estimate_and_bad_masks_are_refused():
     assert est.estimate(None, depth, sb.K_RGB, [tiny]) == []
     with pytest.raises(InputError, match="mask 0 has shape"):
         est.estimate(None, depth, sb.K_RGB, [np.zeros((10, 10), bool)])
+
+
+def test_a_mask_is_refined_from_a_trusted_prior_and_a_wrong_prior_is_not_kept():
+    """Priors near the truth give estimates from them, as accurate as from scratch; a prior turned a quarter turn
+    (its centroid still on the mask) scores too low there, and that mask is estimated from scratch."""
+    model = sb.sample_model("part_b")
+    cfg = sb.perception_cfg()
+    rng = np.random.default_rng(3)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 14, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng)
+    ids = [i for i in range(len(scene.poses)) if v.visib[i] >= 0.7]
+    truth = [inverse(v.T_world_cam) @ scene.poses[i] for i in ids]
+    nudge = rotation_about([1.0, 0.0, 0.0], np.deg2rad(2.0), model.centroid)
+    nudge[:3, 3] += [0.0015, -0.001, 0.0]
+    priors = [T @ nudge for T in truth]
+    turned = truth[0] @ rotation_about([1.0, 0.0, 0.0], np.pi / 2, model.centroid)  # the centroid stays put
+    priors[0] = turned
+    est = make_pose_estimator(model, cfg.pose)
+    got = est.estimate(v.rgb, v.depth, v.K, [v.mask(i) for i in ids], priors)
+    assert len(ids) >= 5 and len(got) >= 0.8 * len(ids)
+    by = {e.instance: e for e in got}
+    assert not by[0].info["prior"], "a quarter-turned prior was kept"
+    assert sum(e.info["prior"] for e in got) >= 0.8 * (len(got) - 1)
+    for e in got:
+        re, te = pose_error(e.T_cam_obj, truth[e.instance], model.symmetry, model.centroid)
+        assert te < 0.004 and np.rad2deg(re) < 6.0, (e.instance, e.info, te, np.rad2deg(re))
+    re, _ = pose_error(by[0].T_cam_obj, turned, model.symmetry, model.centroid)
+    assert np.rad2deg(re) > 45.0
+
+
+def test_no_prior_is_used_where_its_centroid_falls_outside_the_mask():
+    model = sb.sample_model("part_b")
+    rng = np.random.default_rng(3)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 14, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng)
+    i = int(np.argmax(v.visib))
+    T = inverse(v.T_world_cam) @ scene.poses[i]
+    far = T.copy()
+    far[:3, 3] += [0.2, 0.2, 0.0]  # out of the mask (and of the image)
+    est = make_pose_estimator(model, sb.perception_cfg().pose)
+    (e,) = est.estimate(v.rgb, v.depth, v.K, [v.mask(i)], [far])
+    assert not e.info["prior"]
