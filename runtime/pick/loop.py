@@ -17,14 +17,17 @@ executes the pick planned from the previous frame; perception and planning of cy
 run while the robot executes cycle k. The frame is therefore one pick old when its plan
 is used: the part being picked meanwhile is passed as `busy`, and neither it nor its
 neighbours within `disturb_radius` (the fingers may push them) are targets: their points
-stay voxels. A failed grasp, which may have disturbed the bin, discards the overlapped job
-and restarts from a fresh frame, and so does (a guard) a plan whose target still lies
-within `disturb_radius` of the part just picked. With `recheck`, before an overlapped plan
+stay voxels. With `recheck`, before an overlapped plan
 runs it is checked against the frame taken after the pick before it (the worker's stage-1
 check of its grasp in that frame's voxels, ~45 ms on the critical path in a full bin); a plan the frame
 refutes is dropped unexecuted and planned again in that frame (the earlier scene's targets,
-the new voxels), or, where nothing is feasible there, from a fresh frame. When the pipeline is empty (the start,
-after a failure or an early exit) the robot waits for the plan of a fresh frame and then
+the new voxels), or, where nothing is feasible there, from a fresh frame. That check also
+covers a failed grasp (empty, or the part slipped), which may have disturbed the bin: the
+robot is back at the viewpoint the overlapped plan starts from. A protective stop (the arm
+stands elsewhere), or a failed grasp without `recheck`, discards the overlapped job and
+restarts from a fresh frame, and so does (a guard) a plan whose target still lies within
+`disturb_radius` of the part just picked. When the pipeline is empty (the start, after a
+stop or an early exit) the robot waits for the plan of a fresh frame and then
 takes one more frame at the same spot to overlap the next job.
 
 The clock is the cell's (`Robot.now()`): simulated motion time in simulation. A job
@@ -235,10 +238,12 @@ class PickLoop:
                 return
         pick, job, res, wait = planned
         nxt = self.submit(*got, pick.view.q, pick.centre) if got is not None else None
-        ok = self.execute(pick, job, res, wait)
+        outcome = self.execute(pick, job, res, wait)
         if nxt is None:
             return
-        if not ok:  # the bin changed in a way the overlapped job did not see: start again
+        if outcome == "collision" or (outcome != "picked" and not self.cfg.recheck):
+            # the arm stands where a stop left it, or the bin changed in a way the overlapped job did not see and
+            # nothing will check its plan against a later frame: start again
             nxt.cancel.set()
             self.discard(nxt)
             return
@@ -361,8 +366,8 @@ class PickLoop:
             if not r.completed:
                 raise Halted(m, r)
 
-    def execute(self, pick: Pick, job: Job, res: JobResult, wait: float) -> bool:
-        """Play a pick with the gripper's checks and log the attempt; whether the part was delivered."""
+    def execute(self, pick: Pick, job: Job, res: JobResult, wait: float) -> str:
+        """Play a pick with the gripper's checks and log the attempt; its outcome (picked, empty, slip, collision)."""
         plan, info = pick.plan, res.result.info
         rec: dict[str, Any] = {
             "kind": "attempt", "iteration": self.iteration, "t_start": self.clock(), "masked": self.cfg.masked,
@@ -403,7 +408,7 @@ class PickLoop:
         self.finish(rec, plan.track_id)
         if outcome == "picked":
             self.faults_in_row = self.early_in_row = 0
-        return outcome == "picked"
+        return outcome
 
     def finish(self, rec: dict[str, Any], track: int) -> None:
         self.outcomes.append((track, "picked" if rec["outcome"] == "picked" else "grasp_failed"))

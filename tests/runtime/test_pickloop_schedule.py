@@ -74,18 +74,24 @@ def test_compute_longer_than_a_pick_is_waited_for_only_beyond_the_motion(tmp_pat
         assert r["t_start"] - prev["t"] == pytest.approx(r["wait_s"], abs=1e-9)
 
 
-def test_empty_and_slipping_grasps_retract_and_restart_from_a_fresh_frame(tmp_path):
-    s, rec, robot, step = run(tmp_path, True, 1.0, script=["held", "empty", "held", "slip", "held"])
+@pytest.mark.parametrize("recheck", [True, False])
+def test_empty_and_slipping_grasps_retract_and_the_overlapped_plan_is_rechecked_or_discarded(tmp_path, recheck):
+    """After a failed grasp the robot is back where the overlapped plan starts: with `recheck` that plan is checked
+    against the frame taken there and runs without waiting; without, the job is discarded and a fresh frame waited for."""
+    s, rec, robot, step = run(tmp_path, True, 1.0, script=["held", "empty", "held", "slip", "held"], recheck=recheck)
     att = attempts(rec)
     assert [r["outcome"] for r in att[:5]] == ["picked", "empty", "picked", "slip", "picked"]
     assert "nothing between them" in att[1]["reason"] and "during the lift" in att[3]["reason"]
     assert "to_place" not in att[1]["phases"] and "to_place" not in att[3]["phases"]  # retracted, not carried
-    # The job overlapped with a failed attempt was cancelled; the next plan came from a later frame,
-    # and the pose buffer heard of the failure.
     failed_tracks = {att[1]["track"], att[3]["track"]}
     told = {t for j in step.jobs for t, why in j.outcomes if why == "grasp_failed"}
-    assert failed_tracks <= told
-    assert att[2]["track"] > att[1]["track"] + 1  # one job (the cancelled one) in between
+    assert failed_tracks <= told  # the pose buffer heard of the failures
+    if recheck:  # the overlapped job's plan (track: its seq), after one recheck job; only the first fill waited for
+        assert att[2]["track"] == att[1]["track"] + 2 and att[4]["track"] == att[3]["track"] + 2
+        assert robot.waits == pytest.approx([1.0])
+    else:  # the overlapped job (seq track + 1) discarded, a fresh one's compute waited for
+        assert att[2]["track"] == att[1]["track"] + 2 and att[2]["wait_s"] == pytest.approx(1.0)
+        assert robot.waits == pytest.approx([1.0] * 3)
     assert s["sr"] == pytest.approx(sum(r["outcome"] == "picked" for r in att) / len(att))
 
 
