@@ -5,7 +5,9 @@ build under 50 ms. Sample part A onboarded by the real pipeline (ingest + symmet
 of it dropped by pybullet and seen from three viewpoints by the simulated D435i. Printed:
 SGBM depth per view, pose estimation per instance and per view, buffer update, scene build
 (wall clock, and CPU time of this process: the machine may be shared), then the errors of
-the buffer's targets after the last view against the simulator's ground truth.
+the buffer's targets after the last view against the simulator's ground truth. As in the
+pick loop, a view's pose estimates start from the buffer's confirmed tracks (seen in two
+views: from the third view on); each view's line says how many masks were refined from one.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pickalo.runtime.buffer import PoseBuffer, ViewEvidence
 from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.config import compose
 from pickalo.runtime.depth import DepthInput, make_depth_estimator
+from pickalo.runtime.geometry import inverse
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.pick.pipeline import stereo_rig
 from pickalo.runtime.pose import make_pose_estimator
@@ -33,7 +36,7 @@ from pickalo.tooling.bundle import write_bundle
 from pickalo.tooling.parts import write_sample_parts
 from pickalo.tooling.pipeline import run_stages
 
-PARTS, VIEWS = 40, 3
+PARTS, VIEWS = 40, 4
 
 
 class Clock:
@@ -90,7 +93,11 @@ def main() -> None:
                 depth = raw.estimate(inp).depth
                 masks = list(OracleSegmenter(lambda: truth.mask, cfg.oracle_min_pixels).segment(frame.rgb).masks)
                 n_inst += len(masks)
-                est = clock("pose, full view", poses.estimate, frame.rgb, depth, K, masks)
+                priors = [inverse(T_world_cam) @ t.pose for t in buffer.confirmed()]
+                est = clock("pose, full view", poses.estimate, frame.rgb, depth, K, masks, priors)
+                print(f"  view {len(clock.wall['pose, full view'])}: {len(masks)} masks, {len(priors)} confirmed tracks, "
+                      f"{sum(e.info['prior'] for e in est)} estimates refined from one, pose "
+                      f"{clock.wall['pose, full view'][-1]:.2f} s wall {clock.cpu['pose, full view'][-1]:.2f} s cpu")
                 kept = [e for e in est if rejection.check(e.T_cam_obj, model.centroid, masks[e.instance], depth, K, pc.rejection).keep]
                 tracks = clock("buffer update", buffer.update, [T_world_cam @ e.T_cam_obj for e in kept], [e.score for e in kept],
                                ViewEvidence(depth, K, T_world_cam))
