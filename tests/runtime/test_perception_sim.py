@@ -146,7 +146,7 @@ class FindsNothing:  # a pose estimator that records what it is handed
     def __init__(self):
         self.seen = []
 
-    def estimate(self, rgb, depth, K, masks):
+    def estimate(self, rgb, depth, K, masks, priors=()):
         self.seen.append(np.stack(masks) if len(masks) else np.zeros((0,) + depth.shape, bool))
         return []
 
