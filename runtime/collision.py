@@ -148,9 +148,9 @@ class _View:
         self.category, self.first = category, first
         self.geom, self.model = gm, body.model
         self.data = pin.GeometryData(gm)
-        sink = body.held_tolerance + (body.static_clearance if category == "static" else 0.0)
-        for k in np.flatnonzero(self.kind == HELD):  # a grasped part rests on things: let it touch them
-            self.data.collisionRequests[int(k)].security_margin = -sink
+        keep = body.carry_clearance - (body.static_clearance if category == "static" else 0.0)  # boxes grown by it
+        for k in np.flatnonzero(self.kind == HELD):  # a carried part keeps its clearance from what it passes
+            self.data.collisionRequests[int(k)].security_margin = keep
         if category != "static":  # the gripper keeps its clearance from the parts around the one it grasps
             for k in np.flatnonzero((self.kind == FINGER) | (self.kind == BODY)):
                 self.data.collisionRequests[int(k)].security_margin = body.part_clearance
@@ -205,7 +205,7 @@ class _Body:
         self.robot_geom, self.kinds = geom, np.array(kinds)
         self.movers = np.array([i for i, o in enumerate(geom.geometryObjects) if o.parentJoint != 0], dtype=int)
         self.self_pairs: list[tuple[int, int]] = []
-        self.held_tolerance = 0.0
+        self.carry_clearance = 0.0
         self.static_clearance = 0.0  # how much the static boxes were grown by (the held part does not keep it)
         self.part_clearance = 0.0  # how far the gripper keeps from targets and voxels (coal's security margin)
         self.views: dict[str, _View | None] = {c: None for c in CATEGORIES}
@@ -244,19 +244,18 @@ class CollisionWorld:
     """Collision queries of the arm (joints) and of the free gripper (TCP poses) vs the scene."""
 
     def __init__(self, kin: Kinematics, gripper: Gripper, part_mesh: tuple[np.ndarray, np.ndarray] | None = None,
-                 corridor: float = 0.0, home: np.ndarray | None = None, held_tolerance: float = 0.0,
+                 corridor: float = 0.0, home: np.ndarray | None = None, carry_clearance: float = 0.0,
                  static_clearance: float = 0.0, part_clearance: float = 0.0):
         """`part_mesh`: (vertices, faces) of the part, object frame; `corridor`: length of the free
         gripper's approach sweep; `home`: a configuration known to be free, whose arm
         self-contacts are artefacts of the simplified shapes and are not checked;
-        `held_tolerance`: how far (m) a held part may sink into what it touches (coal allows a
-        negative margin for convex shapes only, so the held part is its convex hull);
+        `carry_clearance`: how far (m) a held part (its convex hull) keeps from everything;
         `static_clearance`: how far (m) the arm and gripper keep from the static boxes (each is
-        grown by it; a held part still rests on them within `held_tolerance`); `part_clearance`: how far (m) the
+        grown by it; a held part keeps `carry_clearance` from the boxes themselves); `part_clearance`: how far (m) the
         gripper keeps from targets and voxels (the grasp target between its fingers aside)."""
-        if min(static_clearance, held_tolerance, part_clearance) < 0:
-            raise ConfigError(f"static_clearance, held_tolerance and part_clearance are distances >= 0, got "
-                              f"{static_clearance}, {held_tolerance}, {part_clearance}")
+        if min(static_clearance, carry_clearance, part_clearance) < 0:
+            raise ConfigError(f"static_clearance, carry_clearance and part_clearance are distances >= 0, got "
+                              f"{static_clearance}, {carry_clearance}, {part_clearance}")
         self.kin, self.gripper = kin, gripper
         self.part = None if part_mesh is None else coal_mesh(*part_mesh)
         self.part_vertices = np.zeros((0, 3)) if part_mesh is None else np.asarray(part_mesh[0], dtype=np.float64)
@@ -281,7 +280,7 @@ class CollisionWorld:
         self._arm = _Body(kin.model, geom, kinds)
         self._arm.self_pairs = self._self_pairs(geom, home)
         self.static_clearance = float(static_clearance)
-        self._arm.held_tolerance, self._arm.static_clearance = float(held_tolerance), self.static_clearance
+        self._arm.carry_clearance, self._arm.static_clearance = float(carry_clearance), self.static_clearance
         self._arm.part_clearance = float(part_clearance)
 
         # The free gripper: a free-flyer joint at the TCP carrying the pieces and the corridor.
@@ -307,7 +306,7 @@ class CollisionWorld:
                     home: np.ndarray) -> CollisionWorld:
         """The planner's world from the planning recipe's `grasp` section (pre_grasp is the corridor's length)."""
         g = to_plain(grasp)
-        return cls(kin, gripper, part_mesh, float(g["pre_grasp"]), np.asarray(home, dtype=np.float64), float(g["held_tolerance"]),
+        return cls(kin, gripper, part_mesh, float(g["pre_grasp"]), np.asarray(home, dtype=np.float64), float(g["carry_clearance"]),
                    float(g["static_clearance"]), float(g["part_clearance"]))
 
     def _self_pairs(self, geom: pin.GeometryModel, home: np.ndarray | None) -> list[tuple[int, int]]:

@@ -35,7 +35,13 @@ grasp:
                            #   85 %, grasps across the 5 mm flange rim 61 -> 77 %; the feasible grasps fell 6 %)
   lift: 0.05               # m, straight up (against gravity) after closing, at least ...
   rim_clearance: 0.02      # m ... and until the part's lowest point is this far above the bin's rim
-  held_tolerance: 0.003    # m, a carried part may graze what it passes by this much (coal's negative margin)
+  carry_clearance: 0.01    # m the carried part (its convex hull, at the planned grasp) keeps from the bin, table and tray in
+                           #   the transport (checked from the top of the lift on). The part turns a few degrees in the
+                           #   pads during the lift, and a rim grasp's part hangs lower still: with a 3 mm graze allowed
+                           #   instead, 3 of 5 transport drops in 8 simulated minutes (exact poses) were the part striking
+                           #   the bin's rim on the tray side (~110 N) and swinging out of the pads. Part B, exact poses,
+                           #   8 min, same bin: success 92.2 -> 96.6 %, rim grasps 87 -> 97 %, transport drops 5 -> 0,
+                           #   798 -> 834 MPPH, early exits 1.7 -> 0.9 %
   part_clearance: 0.0      # m the gripper keeps, in stage 1, from the targets and voxels around the part it grasps. The
                            #   approach's protective stops are parts hidden from the view (not in the model: 4 of 5 overlapped
                            #   the planned gripper already), which a margin does not find; 0.002 cost early exits

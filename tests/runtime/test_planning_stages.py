@@ -84,23 +84,24 @@ def test_stage1_is_strict_about_neighbours_and_voxels_but_lets_the_target_sit_be
     w.set_opening(P.opening(TOP))
 
 
-def test_a_held_part_rides_with_the_gripper_and_may_rest_on_what_it_touches(cell):
+def test_a_held_part_rides_with_the_gripper_and_keeps_carry_clearance_from_the_static_cell(cell):
     w, kin = cell.world, cell.kin
+    keep = float(cell.planning.grasp.carry_clearance)
+    assert keep > 0
     pose = upright(cell, 0.0, 0.0)
     w.set_scene(cell.static, pose[None])
     T_tcp_obj = transform(t=(0.0, 0.0, 0.06))  # the part 6 cm ahead of the TCP
-    # TCP pointing down, the part's bottom 1 mm into the bin floor, the fingers 3 cm above it.
-    T = cell.T_world_bin @ transform(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, 0.06 + LENGTH / 2 - 0.001))
-    q = kin.ik(T, cell.home)
+    # TCP pointing down, the part's bottom `above` over the bin floor, the fingers 3 cm above it.
+    at = lambda above: cell.T_world_bin @ transform(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, 0.06 + LENGTH / 2 + above))
     w.set_opening(2 * RADIUS)
-    assert not w.robot_collides(q, ["static"])
+    q_far, q_near = kin.ik(at(1.5 * keep), cell.home), kin.ik(at(0.5 * keep), cell.home)
+    assert not w.robot_collides(q_near, ["static"])  # the fingers alone are clear
     w.hold(0, T_tcp_obj)
-    assert not w.robot_collides(q, ["static"])  # 1 mm < held_tolerance: a part resting on the floor
-    q_low = kin.ik(T @ transform(t=(0, 0, 0.01)), q)  # 10 mm lower: into the floor
-    assert w.robot_collides(q_low, ["static"])
-    assert ("held", "bin_floor") in w.robot_contacts(q_low, ["static"])
+    assert not w.robot_collides(q_far, ["static"])
+    assert w.robot_collides(q_near, ["static"])  # closer than carry_clearance to the floor
+    assert ("held", "bin_floor") in w.robot_contacts(q_near, ["static"])
     w.hold(None)
-    assert not w.robot_collides(q_low, ["static"])
+    assert not w.robot_collides(q_near, ["static"])
 
 
 def test_stage2_passes_through_voxels_but_not_through_the_bin_wall(cell):
@@ -168,8 +169,10 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     for q in sampled(plan.phase("to_pregrasp")) + sampled(plan.phase("approach")):
         assert not w.robot_collides(q, P.strict)
     w.set_opening(plan.width)
+    for q in sampled(plan.phase("lift")):  # the part rises along its own column from what it rested on
+        assert not w.robot_collides(q, P.strict)
     w.hold(plan.target, plan.T_tcp_obj)
-    for q in sampled(plan.phase("lift")) + sampled(plan.phase("to_place")):
+    for q in sampled(plan.phase("to_place")):  # and is carried clear of the static cell
         assert not w.robot_collides(q, P.strict)
     w.hold(None)
     # Stage 1 held at the grasp: nothing at all in the way there (the target between the fingers).
