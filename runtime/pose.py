@@ -21,11 +21,10 @@
    final, longer ICP on more points.
 
 With priors (poses the caller already trusts: the pose buffer's tracks that two views
-confirmed), a mask whose pixel under a prior's centroid it covers is first refined from the
-best-scoring such prior by the final ICP alone, and kept if that scores at least
-`prior_min_score`: ~12 ms instead of ~55 ms per mask, about as accurate as from scratch
-(each view still fits its own depth), and a flip the voting settles on in one view no
-longer replaces a part the buffer already knows. Otherwise it is estimated from scratch.
+confirmed), a mask that covers a prior's centroid is first refined from the best-scoring
+such prior by the final ICP alone, and kept if that scores at least `prior_min_score`:
+~12 ms instead of ~55 ms per mask, about as accurate as from scratch (each view still fits
+its own depth). Otherwise it is estimated from scratch.
 
 The `PoseEstimator` protocol takes the plain arrays of one view, so a SAM-6D PEM port
 (which also wants RGB and the bundle's templates) fits the same seam.
