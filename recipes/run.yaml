@@ -29,7 +29,9 @@ recheck: true            # masked time: that plan's frame was taken before the p
                          #   robot waits), and plan again in that frame where it fails (from a fresh frame if nothing is
                          #   feasible there). Part B, 10 min: about half the plans are planned again; success 90.5-91.4 %
                          #   at 681-717 MPPH (off: 89.6 %, 720). Made again from a fresh frame instead: 93.1 % at 566 MPPH.
-                         #   30 min: plans that held 90.4 %, planned again 90.8 %: no gain in success measured yet
+                         #   30 min: plans that held 90.4 %, planned again 90.8 %: no gain in success measured yet.
+                         #   After an empty grasp or a slip the overlapped plan is checked the same way instead of being
+                         #   discarded (off: a fresh frame's compute, ~3 s, waited for after every failed grasp)
 device: null             # maskrcnn: cpu | cuda; null: cuda when available
 compute_clock: wall      # a job's compute as the robot waits for it: wall | thread (the worker thread's CPU
                          #   time: on a shared, loaded machine, what a dedicated one would take)
