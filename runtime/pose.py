@@ -210,6 +210,10 @@ class GeometricPoseEstimator:
         self.icp_points, self.icp_normals = pts, nrm
         self.grid = NearestGrid(pts, int(cfg.grid_cells), cfg.icp.max_distance * model.diameter)
         self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
+        try:
+            self.prior_min_score = float(cfg.prior_min_score)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"perception.pose.prior_min_score={cfg.prior_min_score!r}: a score (inf: never from a prior)") from e
 
     # -- the observed cloud ------------------------------------------------------------
     def observed(self, depth: NDArray[np.float32], K: F64, mask: Mask) -> F64:
@@ -377,7 +381,7 @@ class GeometricPoseEstimator:
         best = priors[int(np.argmax([self.score(T, depth, K, mask, box)["score"] for T in priors]))]
         T = self.icp(P, best, int(self.cfg.icp.iterations))
         s = self.score(T, depth, K, mask, box)
-        return (T, s) if s["score"] >= float(self.cfg.prior_min_score) else None
+        return (T, s) if s["score"] >= self.prior_min_score else None
 
     def estimate_one(self, depth: NDArray[np.float32], K: F64, mask: Mask, instance: int,
                      priors: F64 | None = None) -> PoseEstimate | None:
@@ -424,18 +428,17 @@ class GeometricPoseEstimator:
         if depth.ndim != 2:
             raise InputError(f"depth must be an (h, w) image, got shape {depth.shape}")
         prior = np.asarray(priors, dtype=np.float64).reshape(-1, 4, 4)
-        c = centre(prior, self.model.centroid) if len(prior) else np.zeros((0, 3))
-        ahead = c[:, 2] > 0
-        uv = np.full((len(prior), 2), -1)
-        uv[ahead] = np.floor(c[ahead, :2] / c[ahead, 2:] @ K[:2, :2].T + K[:2, 2]).astype(int)
+        c = centre(prior, self.model.centroid)  # each prior's centroid pixel; those in the image are kept
+        z = c[:, 2]
+        uv = np.floor(c[:, :2] / np.where(z > 0, z, 1.0)[:, None] @ K[:2, :2].T + K[:2, 2]).astype(int)
+        h, w = depth.shape
+        seen = (z > 0) & (uv >= 0).all(axis=1) & (uv < [w, h]).all(axis=1)
+        prior, uv = prior[seen], uv[seen]
         out = []
         for i, mask in enumerate(masks):
             if mask.shape != depth.shape:
                 raise InputError(f"mask {i} has shape {mask.shape}, the depth {depth.shape}: they must match")
-            h, w = mask.shape
-            on = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            on[on] = mask[uv[on, 1], uv[on, 0]]
-            est = self.estimate_one(depth, K, mask, i, prior[on])
+            est = self.estimate_one(depth, K, mask, i, prior[mask[uv[:, 1], uv[:, 0]]])
             if est is not None and est.score >= self.cfg.min_score:
                 out.append(est)
         return out

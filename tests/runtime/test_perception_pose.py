@@ -7,7 +7,7 @@ import pytest
 import synthetic_bin as sb
 
 from pickalo.runtime.depth import DepthInput, make_depth_estimator
-from pickalo.runtime.errors import InputError
+from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import inverse, rotation_about
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.symmetric import pose_error
@@ -109,3 +109,8 @@ def test_no_prior_is_used_where_its_centroid_falls_outside_the_mask():
     est = make_pose_estimator(model, sb.perception_cfg().pose)
     (e,) = est.estimate(v.rgb, v.depth, v.K, [v.mask(i)], [far])
     assert not e.info["prior"]
+
+
+def test_a_prior_min_score_that_is_no_number_is_refused():
+    with pytest.raises(ConfigError, match="prior_min_score"):
+        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("pose.prior_min_score=often").pose)
