@@ -9,8 +9,8 @@ The scene has three categories of obstacles, and every query names the ones it c
 
 Two bodies move in it, both pinocchio models: the arm with the gripper at its flange
 (joint configurations), and a free-flying gripper with its approach corridor (TCP poses),
-which screens grasps before any IK is solved (`gripper_static_batch` does a whole chunk of
-grasps against the static cell in one C++ call). Each body sees each category through its
+which screens grasps before any IK is solved (`gripper_batch` does a whole chunk of grasps
+against the static cell, or the voxels, in one C++ call per opening). Each body sees each category through its
 own pinocchio GeometryModel and broad-phase manager (coal's collision objects, checked in
 C++), so a query is one call per category, cheapest first, stopping at the first contact;
 a new scene rebuilds only what changed (target slots are reused and re-placed).
@@ -37,6 +37,7 @@ from pickalo.runtime.ur5e import URDF
 
 CATEGORIES = ("static", "targets", "voxels")
 ALL = frozenset(CATEGORIES)
+BATCHED = ("static", "voxels")  # the categories whose pairs do not depend on the grasp target (CollisionWorld.gripper_batch)
 
 # Kinds of moving pieces.
 LINK, FINGER, BODY, CORRIDOR, HELD = range(5)
@@ -98,23 +99,22 @@ def xyzquat(T: np.ndarray) -> F64:
     """(7, K) pinocchio free-flyer configurations [x, y, z, qx, qy, qz, qw] of (K, 4, 4) poses."""
     T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
     R = T[:, :3, :3]
-    # Shepperd: from the largest of w, x, y, z, the most accurate (vectorised over K).
-    tr = np.trace(R, axis1=1, axis2=2)
-    diag = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    k = np.argmax(diag, axis=1)
-    q = np.empty((len(T), 4))  # (w, x, y, z)
-    m = k == 0
-    s = np.sqrt(1.0 + tr[m]) * 2
-    q[m] = np.stack([s / 4, (R[m, 2, 1] - R[m, 1, 2]) / s, (R[m, 0, 2] - R[m, 2, 0]) / s, (R[m, 1, 0] - R[m, 0, 1]) / s], 1)
-    for i, (a, b) in ((1, (1, 2)), (2, (2, 0)), (3, (0, 1))):
-        m = k == i
-        c = i - 1
-        s = np.sqrt(np.maximum(1.0 + 2 * R[m, c, c] - tr[m], 1e-12)) * 2
-        q[m, 0] = (R[m, b, a] - R[m, a, b]) / s
-        q[m, i] = s / 4
-        q[m, 1 + a] = (R[m, a, c] + R[m, c, a]) / s
-        q[m, 1 + b] = (R[m, b, c] + R[m, c, b]) / s
-    return np.concatenate([T[:, :3, 3], q[:, 1:], q[:, :1]], axis=1).T.copy()
+    # Shepperd: each of the four formulas for every pose (a few whole-array operations: the chunks are small and
+    # numpy's per-call cost dominates), then each pose's from the largest of w, x, y, z, the most accurate.
+    r00, r11, r22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    tr = r00 + r11 + r22
+    d21, d02, d10 = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
+    s01, s02, s12 = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
+    s = 2 * np.sqrt(np.maximum(1.0 + np.stack([tr, 2 * r00 - tr, 2 * r11 - tr, 2 * r22 - tr]), 1e-12))  # (4, K)
+    q = np.stack([  # (formula, [w, x, y, z], K)
+        [s[0] / 4, d21 / s[0], d02 / s[0], d10 / s[0]],
+        [d21 / s[1], s[1] / 4, s01 / s[1], s02 / s[1]],
+        [d02 / s[2], s01 / s[2], s[2] / 4, s12 / s[2]],
+        [d10 / s[3], s02 / s[3], s12 / s[3], s[3] / 4],
+    ])
+    k = np.argmax(np.stack([tr, r00, r11, r22]), axis=0)
+    best = q[k, :, np.arange(len(T))]  # (K, 4): w, x, y, z
+    return np.concatenate([T[:, :3, 3], best[:, 1:], best[:, :1]], axis=1).T.copy()
 
 
 def _se3(T: np.ndarray) -> pin.SE3:
@@ -297,6 +297,7 @@ class CollisionWorld:
         self._free = _Body(free, fgeom, fkinds)
         self._free.part_clearance = float(part_clearance)
         self._static_key: tuple | None = None
+        self._pools: dict[str, tuple[object, float]] = {}  # category -> (batch manager of the free gripper's view, its opening)
         self._capacity = 0  # target slots in the views
         self._voxels = None
         self.set_scene([])
@@ -338,7 +339,7 @@ class CollisionWorld:
             for body in self.bodies:
                 body.views["static"] = _View(body, "static", objs, np.full(len(objs), -1))
             self._static_key = key
-            self._static_pools: dict[float, object] = {}  # opening -> batch manager of the free gripper's static view
+            self._pools.pop("static", None)
         if len(poses) > self._capacity:
             self._capacity = max(len(poses), 2 * self._capacity, 8)
             objs = [(f"target_{i}", self.part, _FAR) for i in range(self._capacity)]
@@ -350,6 +351,7 @@ class CollisionWorld:
                 for i in range(self._capacity):
                     v.geom.geometryObjects[v.first + i].placement = _se3(poses[i]) if i < len(poses) else _FAR
         if voxels is not self._voxels:
+            self._pools.pop("voxels", None)
             for body in self.bodies:
                 body.views["voxels"] = None if voxels is None else _View(body, "voxels", [("voxels", voxels, pin.SE3.Identity())], np.full(1, -1))
             self._voxels = voxels
@@ -392,26 +394,40 @@ class CollisionWorld:
         q = pin.SE3ToXYZQUAT(_se3(T_world_tcp))
         return self._free.collides(q, _check(check), self._allowed, -1, len(self.target_poses))
 
-    def gripper_static_batch(self, T_world_tcp: np.ndarray, widths: np.ndarray) -> np.ndarray:
-        """For (K, 4, 4) TCP poses and (K,) openings: whether the free gripper (its corridor
-        included) touches a static object, as gripper_collides(T, ["static"]) says, in one
-        C++ batch per distinct opening (pinocchio's broad-phase manager pool)."""
+    def gripper_batch(self, T_world_tcp: np.ndarray, widths: np.ndarray, categories: Sequence[str] = BATCHED) -> np.ndarray:
+        """(K,) int: for (K, 4, 4) TCP poses and (K,) openings, the index in `categories` (of BATCHED: "static", the
+        corridor included, and "voxels", what no grasp target changes) of the first one the free gripper touches, as
+        gripper_collides(T, [category]) says, or -1 for none. Each category is one C++ batch per distinct opening
+        (pinocchio's broad-phase manager pool, one per category and scene, its fingers moved to each opening); a
+        pose that touches one is not checked against the next."""
+        if not set(categories) <= set(BATCHED):
+            raise InputError(f"only {BATCHED} are checked in batches, not {sorted(set(categories) - set(BATCHED))}: "
+                             "a target's pairs depend on the grasp")
         T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
         widths = np.asarray(widths, dtype=np.float64).reshape(-1)
-        out = np.zeros(len(T), bool)
-        v = self._free.views["static"]
-        if v is None or not len(T):
-            return out
-        q = xyzquat(T)
-        for w in np.unique(widths):
-            pool = self._static_pools.get(float(w))
-            if pool is None:
-                self.set_opening(float(w))
-                v.sync(self._free.placements, -1, -1, 0)
-                pool = self._static_pools[float(w)] = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(
-                    self._free.model, v.geom, 1)
-            idx = widths == w
-            out[idx] = np.asarray(pin.computeCollisionsInParallel(1, pool, q[:, idx], True, False), dtype=bool)
+        out = np.full(len(T), -1)
+        q = xyzquat(T) if len(T) else np.zeros((7, 0))
+        for i, category in enumerate(categories):
+            v = self._free.views[category]
+            if v is None:
+                continue
+            pool, opening = self._pools.get(category, (None, None))
+            for w in np.unique(widths[out < 0]):
+                if w != opening:
+                    self.set_opening(float(w))
+                    v.sync(self._free.placements, -1, -1, len(self.target_poses))
+                    if pool is None:
+                        pool = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._free.model, v.geom, 1)
+                        requests = pool.getGeometryData(0).collisionRequests
+                        for k, r in enumerate(v.data.collisionRequests):  # the pairs' security margins (part_clearance)
+                            requests[k].security_margin = r.security_margin
+                    else:
+                        pool.sync(v.geom, list(range(v.first)))  # the gripper's pieces (this view's)
+                    opening = float(w)
+                idx = np.flatnonzero((out < 0) & (widths == w))
+                hit = np.asarray(pin.computeCollisionsInParallel(1, pool, q[:, idx], True, False), dtype=bool)
+                out[idx[hit]] = i
+            self._pools[category] = (pool, opening)
         return out
 
     def robot_contacts(self, q: np.ndarray, check: Iterable[str] = ALL) -> list[tuple[str, str]]:

@@ -14,7 +14,7 @@ paper (Grasp Ranking Strategy):
 Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
 the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
-corridor against the static cell; screened in batches), IK of the grasp, the arm at the
+corridor against the static cell; screened in batches, as are the voxels), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
 `motion.relaxed` categories not checked): the straight approach, closing, the straight lift
 until the part clears the rim, a free motion to the place pose carrying the part, and the
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from pickalo.runtime.cell import pose_from_recipe
-from pickalo.runtime.collision import ALL, CATEGORIES, CollisionWorld, cell_geometry
+from pickalo.runtime.collision import ALL, BATCHED, CATEGORIES, CollisionWorld, cell_geometry
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -48,9 +48,10 @@ from pickalo.runtime.scene import Scene
 from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
-_LOOSE = frozenset({"targets", "voxels"})  # what is left to check once the static cell is screened
-STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s batch check ...
-GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... and stage1's own check (in plan(): targets or voxels)
+_UNSCREENED = ALL - frozenset(BATCHED)  # what is left to check once the batches have screened a candidate
+STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s static batch ...
+GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... its voxel batch and stage1's own check (in plan(): targets)
+_BATCH_REASONS = tuple(STATIC_BLOCKED if c == "static" else GRIPPER_BLOCKED for c in BATCHED)  # plan()'s failures
 TERMS = ("align", "yaw", "conf", "height")
 
 
@@ -182,10 +183,12 @@ def utility(terms: dict[str, F64], w: Weights) -> F64:
     return w.align * terms["align"] + w.yaw * terms["yaw"] + per_pose
 
 
-def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None) -> Iterator[np.ndarray]:
+def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None,
+                  chunk_max: int | None = None) -> Iterator[np.ndarray]:
     """Flat indices of the best ceil(fraction * N) scores, best first (ties: lower index
-    first), `chunk` at a time: the list is only sorted as far as it is read. `last` (flat
-    bool, like scores): those of the cut come after all the others, best first among them."""
+    first), `chunk` at a time, each chunk twice the last up to `chunk_max` (default: `chunk`):
+    the list is only sorted as far as it is read, and a long search is screened in few batches.
+    `last` (flat bool, like scores): those of the cut come after all the others, best first among them."""
     s = np.asarray(scores, dtype=np.float64).ravel()
     k = min(len(s), int(math.ceil(fraction * len(s) - 1e-9)))
     if k <= 0:
@@ -196,18 +199,21 @@ def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarra
         groups = (cut[~late], cut[late])
     else:
         groups = (cut,)
+    size, biggest = chunk, max(chunk, chunk_max or chunk)
     for rest in groups:
         while len(rest):
-            c = min(chunk, len(rest))
+            c = min(size, len(rest))
             pick = np.argpartition(-s[rest], c - 1)[:c] if c < len(rest) else np.arange(len(rest))
             idx = rest[pick]
             yield idx[np.lexsort((idx, -s[idx]))]
             rest = np.delete(rest, pick)
+            size = min(2 * size, biggest)
 
 
-def ranked(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None) -> Iterator[int]:
+def ranked(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None,
+           chunk_max: int | None = None) -> Iterator[int]:
     """The same indices one by one."""
-    for c in ranked_chunks(scores, fraction, chunk, last):
+    for c in ranked_chunks(scores, fraction, chunk, last, chunk_max):
         yield from c.tolist()
 
 
@@ -223,6 +229,7 @@ class GraspPlanner:
             self.weights = Weights(**{k: float(c["ranking"]["weights"][k]) for k in TERMS})
             self.top_fraction = float(c["ranking"]["top_fraction"])
             self.chunk = int(c["ranking"]["chunk"])
+            self.chunk_max = int(c["ranking"]["chunk_max"])
             shallow_last = c["ranking"]["shallow_last"]
             self.pre_grasp = float(c["grasp"]["pre_grasp"])
             self.clearance = float(c["grasp"]["clearance"])
@@ -237,6 +244,8 @@ class GraspPlanner:
             raise ConfigError(f"planning recipe lacks {e}; see recipes/planning/default.yaml") from e
         if self.diagnose < 0:
             raise ConfigError(f"grasp.diagnose must be >= 0 (0: no diagnosis), got {self.diagnose}")
+        if not 0 < self.chunk <= self.chunk_max:
+            raise ConfigError(f"ranking needs 0 < chunk <= chunk_max, got {self.chunk}, {self.chunk_max}")
         if not 0 < self.top_fraction <= 1:
             raise ConfigError(f"ranking.top_fraction must be in (0, 1], got {self.top_fraction}")
         if not isinstance(shallow_last, bool):
@@ -244,7 +253,9 @@ class GraspPlanner:
         if not self.relaxed <= ALL:
             raise ConfigError(f"motion.relaxed lists unknown categories {sorted(self.relaxed - ALL)}; known: {CATEGORIES}")
         self.kin, self.world, self.gripper, self.candidates = kin, world, gripper, candidates
-        self.openings = np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max)  # during the approach
+        # during the approach; to the micrometre: a part's grasps come in a few widths, give or take float noise, and
+        # each distinct opening is a batch (CollisionWorld.gripper_batch)
+        self.openings = np.round(np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max), 6)
         self.shallow = candidates.shallow()  # (M,) carried at motion.shallow_carry_speed
         self.late = self.shallow if shallow_last else None  # (M,) tried after the rest of the cut
         self.centroid = np.asarray(centroid, dtype=np.float64)
@@ -290,7 +301,7 @@ class GraspPlanner:
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
         scores = self.rank(targets)
-        chunks = ranked_chunks(scores, self.top_fraction, self.chunk, self.last(scores))
+        chunks = self.order(scores)
         stats.candidates = scores.size
         stats.cut = min(scores.size, int(math.ceil(self.top_fraction * scores.size - 1e-9)))
         stats.t_rank = time.perf_counter() - t0
@@ -299,19 +310,25 @@ class GraspPlanner:
         try:
             for chunk in chunks:
                 t1 = time.perf_counter()
-                # The gripper against the static cell, for the whole chunk in one batch.
+                # The gripper against the static cell for the whole chunk in one batch, then against the voxels.
                 P_, M_ = np.divmod(chunk, M)
                 T = np.einsum("kij,kjl->kil", targets.poses[P_], self.candidates.T_obj_tcp[M_])
-                walled = self.world.gripper_static_batch(T, self.openings[M_])
+                blocked = self.world.gripper_batch(T, self.openings[M_], BATCHED)  # index in BATCHED, -1: neither
                 stats.t_stage1 += time.perf_counter() - t1
-                for p, m, blocked in zip(P_.tolist(), M_.tolist(), walled.tolist()):
+                done = 0  # the chunk's candidates accounted for
+                for j in [*np.flatnonzero(blocked < 0).tolist(), len(chunk)]:  # each one the batches let through, then the end
+                    for reason, n in zip(_BATCH_REASONS, np.bincount(blocked[done:j], minlength=len(BATCHED)).tolist()):
+                        if n:
+                            stats.failures[reason] += n
+                    stats.tried += j - done
+                    done = j + 1
+                    if j == len(chunk):
+                        break
                     if stats.stage1_passed >= self.max_stage2 or time.thread_time() - c0 > self.timeout:
                         stats.failures["budget"] += 1  # stage-2 attempts or time spent: give up, re-acquire
                         return None, stats
                     stats.tried += 1
-                    if blocked:
-                        stats.failures[STATIC_BLOCKED] += 1
-                        continue
+                    p, m = int(P_[j]), int(M_[j])
                     t1 = time.perf_counter()
                     s1 = self.stage1(targets, p, m, q_start, screened=True)
                     stats.t_stage1 += time.perf_counter() - t1
@@ -337,7 +354,7 @@ class GraspPlanner:
     def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
         """Which collision categories block an even sample of the `tried` best candidates (after the planning time
         is taken: it is not in planning_ms, only in the job's compute)."""
-        best = np.concatenate(list(ranked_chunks(scores, self.top_fraction, self.chunk, self.last(scores))))[: stats.tried]
+        best = np.concatenate(list(self.order(scores)))[: stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)
@@ -347,9 +364,11 @@ class GraspPlanner:
             stats.blockers["sampled"] += 1
         self.world.allow(None)
 
-    def last(self, scores: F64) -> np.ndarray | None:
-        """(P, M) bool: the candidates tried only after every other one of the top fraction."""
-        return None if self.late is None else np.broadcast_to(self.late, scores.shape)
+    def order(self, scores: F64) -> Iterator[np.ndarray]:
+        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time (with
+        shallow_last, the cut's shallow grasps after every other one of it)."""
+        late = None if self.late is None else np.broadcast_to(self.late, scores.shape)
+        return ranked_chunks(scores, self.top_fraction, self.chunk, late, self.chunk_max)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
         return targets.poses[p] @ self.candidates.T_obj_tcp[m]
@@ -359,13 +378,13 @@ class GraspPlanner:
 
     def stage1(self, targets: Targets, p: int, m: int, q_seed: F64, screened: bool = False) -> tuple[F64, F64] | str:
         """(q_pregrasp, q_grasp), or why the candidate fails static validation (`screened`: the
-        gripper is known clear of the static cell)."""
+        gripper is known clear of the static cell and the voxels)."""
         T = self.grasp_pose(targets, p, m)
         w = self.world
         w.allow(p)
         w.hold(None)
         w.set_opening(self.opening(m))
-        if w.gripper_collides(T, _LOOSE if screened else ALL):
+        if w.gripper_collides(T, _UNSCREENED if screened else ALL):
             return GRIPPER_BLOCKED
         q_grasp = self.kin.ik(T, q_seed)
         if q_grasp is None:

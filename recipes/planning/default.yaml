@@ -19,7 +19,10 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
   symmetry_step_deg: 24    # continuous symmetry axes are instantiated this finely: the grasp database's own
                            #   resolution (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg); 15 deg
                            #   made 1.6x the candidates, all checked in a crowded heap (make bench ONLY=planning, CPU p50: 35 -> 17 ms)
-  chunk: 64                # candidates sorted at a time, best first (an implementation detail of the cut)
+  chunk: 64                # candidates sorted and screened (static cell, voxels: one batch each) at a time, best first ...
+  chunk_max: 512           # ... each chunk twice the last up to this: a plan tries ~2500 candidates in a crowded bin, and
+                           #   each chunk costs ~0.5 ms whatever its size (one batch per opening and category; an
+                           #   implementation detail of the cut)
   shallow_last: true       # the cut's shallow grasps (a more negative grasps.depth_offset: part B's 3 mm of pad across its flange
                            #   rim) are tried only after every deeper one in it fails: a fallback, not a rival (within
                            #   max_stage2 and the timeout, which may end the plan first)

@@ -84,7 +84,7 @@ def test_the_batched_static_screen_agrees_with_single_queries(cell):
         R = axis_angle(rng.normal(size=3), rng.uniform(0, 1.0)) @ down
         Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.35, -0.25, 0.0), (0.35, 0.25, 0.25))))
         widths.append(rng.choice([0.02, 0.04, 0.085]))
-    got = w.gripper_static_batch(np.stack(Ts), np.array(widths))
+    got = w.gripper_batch(np.stack(Ts), np.array(widths), ("static",)) == 0
     want = []
     for T, width in zip(Ts, widths):
         w.set_opening(width)
@@ -98,6 +98,32 @@ def test_the_batched_static_screen_agrees_with_single_queries(cell):
         sign = 1.0 if q[3:, k] @ ref[3:] > 0 else -1.0  # q and -q are the same rotation
         np.testing.assert_allclose(q[:3, k], ref[:3], atol=1e-12)
         np.testing.assert_allclose(sign * q[3:, k], ref[3:], atol=1e-12)
+
+
+def test_the_batched_voxel_screen_agrees_with_single_queries(cell):
+    """Static and voxels in one call: each pose gets the first category it touches (0 static, 1 voxels, -1 none), as
+    single queries say, through scene changes (a new octree) and openings in any order."""
+    w, rng = cell.world, np.random.default_rng(8)
+    down = np.diag([1.0, -1.0, -1.0])
+    for scene in range(2):
+        floor = rng.uniform((-0.25, -0.15, 0.0), (0.25, 0.15, 0.04), (3000, 3))  # a heap's surface points, bin frame
+        w.set_scene(cell.static, None, octree((cell.T_world_bin[:3, :3] @ floor.T).T + cell.T_world_bin[:3, 3], 0.005))
+        Ts, widths = [], []
+        for _ in range(300):
+            R = axis_angle(rng.normal(size=3), rng.uniform(0, 0.8)) @ down
+            Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.3, -0.2, 0.02), (0.3, 0.2, 0.12))))
+            widths.append(rng.choice([0.02, 0.04, 0.085]))
+        got = w.gripper_batch(np.stack(Ts), np.array(widths))
+        want = []
+        for T, width in zip(Ts, widths):
+            w.set_opening(width)
+            want.append(0 if w.gripper_collides(T, ["static"]) else 1 if w.gripper_collides(T, ["voxels"]) else -1)
+        assert min(np.bincount(np.array(want) + 1)) > 30, scene  # every outcome is exercised
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(w.gripper_batch(np.stack(Ts), np.array(widths), ("voxels",)) == 0,
+                                      [w.set_opening(x) or w.gripper_collides(T, ["voxels"]) for T, x in zip(Ts, widths)])
+    with pytest.raises(InputError, match="only .* in batches"):
+        w.gripper_batch(np.stack(Ts), np.array(widths), ("targets",))
 
 
 def test_pair_masks_follow_the_allowed_and_held_targets(cell):
@@ -140,7 +166,7 @@ def test_the_arm_and_gripper_keep_the_static_clearance(cell):
     for gap, hits in ((clearance / 2, True), (1.5 * clearance, False)):
         T = cell.T_world_bin @ transform(down, (0.0, 0.0, tip + gap))
         assert w.gripper_collides(T, ["static"]) == hits
-        assert w.gripper_static_batch(T[None], np.array([0.04]))[0] == hits
+        assert (w.gripper_batch(T[None], np.array([0.04]), ("static",))[0] == 0) == hits
         assert w.robot_collides(kin.ik(T, cell.home), ["static"]) == hits
         assert {b for _, b in w.gripper_contacts(T, ["static"])} == ({"bin_floor"} if hits else set())
     with pytest.raises(ConfigError, match="static_clearance"):
@@ -174,5 +200,6 @@ def test_the_gripper_keeps_the_part_clearance_from_targets_and_voxels(cell):
         centre = (T @ np.array([outer + gap + size / 2, 0.0, 0.0, 1.0]))[:3]
         w.set_scene(cell.static, None, octree(centre[None], size))
         assert (w.gripper_collides(T, ["voxels"]), w.robot_collides(q, ["voxels"])) == (hits, hits), gap
+        assert w.gripper_batch(T[None], np.array([opening]))[0] == (1 if hits else -1), gap  # the batch keeps it too
     with pytest.raises(ConfigError, match="part_clearance"):
         CollisionWorld(cell.kin, cell.gripper, part_clearance=-0.001)

@@ -9,7 +9,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from pickalo.runtime.geometry import axis_angle, transform
-from pickalo.runtime.grasp_planning import Candidates, Targets, Weights, ranked, utility, utility_terms
+from pickalo.runtime.grasp_planning import Candidates, Targets, Weights, ranked, ranked_chunks, utility, utility_terms
 from pickalo.runtime.gripper import FLIP
 from pickalo.runtime.symmetry import SymmetryGroup
 
@@ -79,6 +79,9 @@ def test_ranked_yields_exactly_the_top_fraction_best_first():
     assert all(s[a] >= s[b] for a, b in zip(got, got[1:]))
     assert len(list(ranked(s[:7], 0.18))) == 2  # ceil(0.18 * 7)
     assert list(ranked(np.array([0.1, 0.5, 0.5]), 1.0)) == [1, 2, 0]  # ties: lower index first
+    # Chunks that double up to chunk_max: the same order, in fewer pieces.
+    assert [len(c) for c in ranked_chunks(s, 0.18, 16, None, 64)] == [16, 32, 64, 64, 4]
+    assert list(ranked(s, 0.18, chunk=16, chunk_max=64)) == got
     # `last`: the same cut, its marked members after the others, each group best first.
     late = np.random.default_rng(4).random(1000) < 0.4
     got = list(ranked(s, 0.18, chunk=16, last=late))
@@ -184,3 +187,25 @@ def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     plan, stats = everything.planner.plan(scene, everything.home)
     assert plan is not None and plan.target == 5 and not stats.blockers  # a plan: nothing to diagnose
     assert stats.tried > 5 * len(everything.planner.candidates)
+
+
+def test_the_chunks_and_batches_do_not_change_what_is_planned():
+    """The same scene planned with one candidate per batch and with growing chunks: the same grasp, the same count
+    of candidates tried and the same reasons, voxels included (a wall of them beside the free part along the bin's axis: its first grasps close into it)."""
+    planning, _, _ = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"weights": {"align": 0.1, "yaw": 0.0, "conf": 0.5, "height": 0.4},
+                                                      "top_fraction": 1.0}})
+    cells = [make_cell(OmegaConf.merge(planning, {"ranking": {"chunk": c, "chunk_max": cm}})) for c, cm in ((1, 1), (16, 512))]
+    cell = cells[0]
+    walls = [b for b in cell.static if b.name.startswith("bin_wall_x")]
+    buried = [transform(t=(walls[i % 2].T_world_box @ transform(t=(0, 0.06 * (i - 2), 0.02)))[:3, 3]) for i in range(5)]
+    free = cell.T_world_bin @ transform(t=(0, 0, 0.0225))
+    side = (free @ np.array([0.03, 0.0, -0.02, 1.0]))[:3]  # beside the part along the bin's axis, its lower half
+    pts = side + np.stack(np.meshgrid([0.0], np.arange(-0.04, 0.041, 0.004), np.arange(0.0, 0.02, 0.004)), -1).reshape(-1, 3) @ cell.T_world_bin[:3, :3].T
+    scene = make_scene(np.stack([*buried, free]), [1.0] * 5 + [0.0], cell.static, voxel_points=pts, voxel_size=0.004)
+    got = [c.planner.plan(scene, c.home) for c in cells]
+    (a, sa), (b, sb) = got
+    assert a is not None and b is not None and (a.target, a.grasp_id) == (b.target, b.grasp_id)
+    np.testing.assert_allclose(a.T_world_tcp, b.T_world_tcp)
+    assert sa.tried == sb.tried and sa.failures == sb.failures
+    assert sa.failures["stage1: gripper in collision"] > 0 and sa.failures["stage1: gripper against the static cell"] > 0
