@@ -5,7 +5,7 @@ Targets (issue 8): p50 <= 20 ms and p95 <= 100 ms on this CPU.
 The scene is what the pick loop would hand the planner: sample part B onboarded by the real
 pipeline (its grasp database and symmetry), a heap of it dropped into the simulated cell's
 bin by pybullet (runtime/sim/world.py), a depth image ray-cast from the next viewpoint,
-the parts seen well enough as validated targets (their true poses perturbed like estimates),
+the highest parts seen well enough as validated targets (their true poses perturbed like estimates),
 and every depth point no target or static box explains as occupied voxels (runtime/scene.py).
 After each plan the picked part is taken out of the simulation and the heap settles; a scene
 with no feasible grasp in the top fraction is an early exit and the next viewpoint is used.
@@ -45,6 +45,8 @@ PARTS = 150  # dropped into the bin
 PICKS = 40  # plans measured
 WIDTH, HEIGHT, FOCAL = 640, 480, 615.0  # D435i colour stream at 640 x 480 (depth registered to it)
 MIN_PIXELS = 600  # a part seen on fewer pixels is not validated (left to the voxels)
+MAX_TARGETS = 35  # ... nor is one below the highest this many: the pick loop validates ~25-35 (60 masks estimated, each
+#   track seen twice), and the rest of the heap is voxels, thousands of them
 FULL_PIXELS = 1500  # pixels of a fully visible part at the working distance: confidence 1
 POSE_NOISE = (0.002, np.deg2rad(2.0))  # m, rad: the estimate's error
 
@@ -93,7 +95,8 @@ def main() -> None:
             depth, index = depth.reshape(HEIGHT, WIDTH), index.reshape(HEIGHT, WIDTH)
             counts = np.bincount(index[index >= 0].ravel(), minlength=len(ids))[: len(ids)]
             targets = []
-            for k in np.flatnonzero(counts >= MIN_PIXELS):
+            seen = np.flatnonzero(counts >= MIN_PIXELS)
+            for k in seen[np.argsort([-poses[i][2, 3] for i in seen])][:MAX_TARGETS]:
                 noise = transform(axis_angle(rng.normal(size=3), rng.normal(0, POSE_NOISE[1])), rng.normal(0, POSE_NOISE[0] / np.sqrt(3), 3))
                 targets.append(Target(ids[k], poses[k] @ noise, float(min(1.0, counts[k] / FULL_PIXELS))))
             t = time.perf_counter()
