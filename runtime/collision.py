@@ -405,6 +405,8 @@ class CollisionWorld:
                              "a target's pairs depend on the grasp")
         T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
         widths = np.asarray(widths, dtype=np.float64).reshape(-1)
+        if len(widths) != len(T):
+            raise InputError(f"gripper_batch needs one opening per pose: {len(T)} poses, {len(widths)} openings")
         out = np.full(len(T), -1)
         q = xyzquat(T) if len(T) else np.zeros((7, 0))
         for i, category in enumerate(categories):

@@ -317,10 +317,11 @@ class GraspPlanner:
                 stats.t_stage1 += time.perf_counter() - t1
                 done = 0  # the chunk's candidates accounted for
                 for j in [*np.flatnonzero(blocked < 0).tolist(), len(chunk)]:  # each one the batches let through, then the end
-                    for reason, n in zip(_BATCH_REASONS, np.bincount(blocked[done:j], minlength=len(BATCHED)).tolist()):
-                        if n:
-                            stats.failures[reason] += n
-                    stats.tried += j - done
+                    if j > done:  # the batch-blocked run before it
+                        for reason, n in zip(_BATCH_REASONS, np.bincount(blocked[done:j], minlength=len(BATCHED)).tolist()):
+                            if n:
+                                stats.failures[reason] += n
+                        stats.tried += j - done
                     done = j + 1
                     if j == len(chunk):
                         break

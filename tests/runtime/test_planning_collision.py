@@ -124,6 +124,8 @@ def test_the_batched_voxel_screen_agrees_with_single_queries(cell):
                                       [w.set_opening(x) or w.gripper_collides(T, ["voxels"]) for T, x in zip(Ts, widths)])
     with pytest.raises(InputError, match="only .* in batches"):
         w.gripper_batch(np.stack(Ts), np.array(widths), ("targets",))
+    with pytest.raises(InputError, match="one opening per pose"):
+        w.gripper_batch(np.stack(Ts), np.array(widths[:-1]))
 
 
 def test_pair_masks_follow_the_allowed_and_held_targets(cell):
