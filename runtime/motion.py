@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 import weakref
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -30,7 +30,7 @@ from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import F64, rotation_angle
 from pickalo.runtime.kinematics import Kinematics
-from pickalo.runtime.timing import path_points, trajectory
+from pickalo.runtime.timing import path_points, path_times, trajectory
 
 ou.setLogLevel(ou.LOG_NONE)
 _SEEDED = False
@@ -71,6 +71,8 @@ class Motion:
     waypoints: F64  # (K, 6) rad, the first the start
     speed: float  # fraction of the arm's speed limits (acceleration scales with its square)
     duration: float  # s, as the cell times it (runtime/timing.py)
+    marks: tuple[tuple[str, float], ...] = ()  # a joined motion (MotionPlanner.joined): each phase it plays, and the
+    #   time (s from its start) at which that phase ends
 
     @property
     def start(self) -> F64:
@@ -120,10 +122,32 @@ class MotionPlanner:
         W = np.asarray(waypoints, dtype=np.float64)
         tr = trajectory(W, self.v_max, self.a_max, speed)
         self.check = frozenset(check)
-        P = path_points(tr, self.cfg.validate_resolution)
-        if not all(self.valid(P[k]) for k in _bisection_order(len(P))):
+        if not self._all_valid(path_points(tr, self.cfg.validate_resolution)):
             return None
         return Motion(phase, W, speed, tr.duration)
+
+    def _all_valid(self, P: F64) -> bool:
+        """Whether every configuration is free (ends first, then ever finer midpoints: a blocked stretch shows early)."""
+        return all(self.valid(P[k]) for k in _bisection_order(len(P)))
+
+    def joined(self, phase: str, first: Motion, second: Motion, check: Iterable[str], then: Callable[[], None]) -> Motion | None:
+        """`first` then `second` as one motion, blended through the waypoint they share instead of stopping there, and
+        checked as they were: up to where the blend leaves `first`'s path in the world as it is, from there on after
+        `then()` changed it (the part now held). None where that fails, or where they go at different speeds."""
+        if first.speed != second.speed or np.max(np.abs(first.end - second.start)) > 1e-9:
+            return None
+        W = np.vstack([first.waypoints, second.waypoints[1:]])
+        tr = trajectory(W, self.v_max, self.a_max, first.speed)
+        j = int(np.argmin(np.max(np.abs(tr.W - first.end), axis=1)))  # the shared waypoint
+        t = path_times(tr, self.cfg.validate_resolution)
+        P, late = tr.state(t)[0], t >= tr.tau[j] - tr.b[j] / 2
+        self.check = frozenset(check)
+        if not self._all_valid(P[~late]):
+            return None
+        then()
+        if not self._all_valid(P[late]):
+            return None
+        return Motion(phase, W, first.speed, tr.duration, ((first.phase, float(tr.tau[j])), (second.phase, tr.duration)))
 
     def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0) -> Motion | None:
         """A collision-free motion between two configurations at `speed` (None: none found in time)."""

@@ -122,10 +122,15 @@ def sample(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, dt: float, sp
     return t, q, qd
 
 
-def path_points(tr: Trajectory, step: float) -> F64:
-    """Configurations along a motion at most `step` apart (max-norm): what collision checks must see."""
+def path_times(tr: Trajectory, step: float) -> F64:
+    """Times along a motion at which its configurations are at most `step` apart (max-norm)."""
     if tr.duration <= 0.0:
-        return tr.W[:1]
+        return np.zeros(1)
     v = float(np.max(np.abs(tr.V)))  # no joint moves faster than its fastest segment
     n = max(1, int(np.ceil(tr.duration * v / step)))
-    return tr.state(np.linspace(0.0, tr.duration, n + 1))[0]
+    return np.linspace(0.0, tr.duration, n + 1)
+
+
+def path_points(tr: Trajectory, step: float) -> F64:
+    """Configurations along a motion at most `step` apart (max-norm): what collision checks must see."""
+    return tr.state(path_times(tr, step))[0]

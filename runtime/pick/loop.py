@@ -6,10 +6,12 @@ One iteration, the robot at rest at a viewpoint with an empty gripper:
    must be still and its pose known: the flange pose times the hand-eye transform);
 2. the worker perceives it and plans the next pick from where the robot will then stand;
 3. execute open-loop: to the pre-grasp (the fingers opening on the way), straight approach, close; position check (empty
-   grasp); lift with the velocity check (slip), carry with the position check (the part
-   fell); release over the tray; move to the next viewpoint, where the next iteration acquires;
-4. on a failed check: retract (the lift), open, go to the next viewpoint, tell the pose
-   buffer; with no feasible grasp in the top fraction: an early exit, next viewpoint.
+   grasp); lift with the velocity check (slip), transport with the position check (the part
+   fell): where the plan has it, lift and transport are one blended motion (the carry, no stop at the
+   lift's top), its lift's stretch of the encoder trace checked once it ends; release over the tray;
+   move to the next viewpoint, where the next iteration acquires;
+4. on a failed check: retract (the lift; a carry has reached the tray: released there), open, go to the
+   next viewpoint, tell the pose buffer; with no feasible grasp in the top fraction: an early exit, next viewpoint.
 
 Masked time (paper): with `masked`, the frame taken at the end of the release phase (at
 the viewpoint where the next pick starts) is handed to the worker *before* the robot
@@ -349,7 +351,12 @@ class PickLoop:
         self.phase = m.phase
         t = self.clock()
         r = self.robot.execute(m.waypoints, m.speed)
-        rec.setdefault("phases", {})[m.phase] = [t, self.clock()]
+        phases, start, end = rec.setdefault("phases", {}), t, self.clock()
+        for name, t1 in m.marks:  # a joined motion: each phase it played
+            phases[name] = [t, min(start + t1, end)]
+            t = phases[name][1]
+        if not m.marks:
+            phases[m.phase] = [start, end]
         rec["motion_s"] = rec.get("motion_s", 0.0) + r.duration
         hits = [_collision(c) for c in r.collisions if not c.other.startswith("part:")]
         rec["touches"] = rec.get("touches", 0) + len(r.collisions) - len(hits)
@@ -436,13 +443,21 @@ class PickLoop:
         if verify.after_close(w):
             outcome, reason = "empty", f"the fingers closed to {w * 1e3:.2f} mm: nothing between them"
         carried_from = self.robot.now()
-        self.move(plan.phase("lift"), rec)  # after an empty grasp: the retreat out of the bin
+        carry = plan.get("carry") if outcome == "picked" else None
+        if carry is not None:  # lift and transport blended, one motion: its lift's stretch of the trace checked after it
+            self.move(carry, rec)
+            lifted = carried_from + dict(carry.marks)["lift"]
+        else:
+            self.move(plan.phase("lift"), rec)  # after an empty grasp: the retreat out of the bin
+            lifted = self.robot.now()
         if outcome == "picked":  # the paper's velocity check, in the lift
-            slip, rec["finger_speed_max"] = verify.while_carrying(self.gripper.trace(carried_from))
+            trace = self.gripper.trace(carried_from)
+            slip, rec["finger_speed_max"] = verify.while_carrying(trace[trace[:, 0] <= lifted])
             if slip:
                 outcome, reason = slip, f"the fingers moved at {rec['finger_speed_max'] * 1e3:.2f} mm/s during the lift"
         if outcome == "picked":  # the transport: a part turning in the pads arrives all the same; a lost one shuts them
-            self.move(plan.phase("to_place"), rec)
+            if carry is None:
+                self.move(plan.phase("to_place"), rec)
             trace = self.gripper.trace(carried_from)
             rec["finger_speed_max"] = verify.while_carrying(trace)[1]
             if verify.lost(trace):

@@ -140,7 +140,11 @@ def test_a_slipping_grasp_is_caught_by_the_velocity_check(bundle_b, cache, tmp_p
     s, rec, _, _ = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=3"), let_it_slip, first_attempt_only())
     att = [r for r in rec if r["kind"] == "attempt"]
     assert state.get("done") and att[0]["outcome"] == "slip"
-    assert "during the lift" in att[0]["reason"] and "to_place" not in att[0]["phases"]
+    # Caught in the lift's stretch of the carry (lift and transport are one blended motion, checked after it: the arm
+    # went on to the tray with empty fingers, and from there to the next viewpoint)
+    assert "during the lift" in att[0]["reason"]
+    ph = att[0]["phases"]
+    assert ph["lift"][1] == ph["to_place"][0] < ph["to_place"][1] <= ph["release"][0]
 
 
 def test_a_plan_is_rechecked_against_a_later_frame_of_the_bin(bundle_b, cache, tmp_path):

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from pickalo.runtime.collision import ALL, octree
 from pickalo.runtime.geometry import transform
 from pickalo.runtime.symmetry import SymmetryGroup
-from pickalo.runtime.timing import duration
+from pickalo.runtime.timing import duration, trajectory
 
 from planning_cell import LENGTH, RADIUS, make_cell, pile, surface_points
 from planning_cell import scene as make_scene
@@ -134,9 +136,9 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     assert plan is not None, stats.failures
     assert plan.track_id == 100 + plan.target and stats.t_planning > 0
     phases = [m.phase for m in plan.motions]
-    assert phases == ["to_pregrasp", "approach", "lift", "to_place"]
+    assert phases == ["to_pregrasp", "approach", "lift", "to_place", "carry"]
     np.testing.assert_allclose(plan.motions[0].start, cell.home)
-    for a, b in zip(plan.motions, plan.motions[1:]):
+    for a, b in zip(plan.motions[:4], plan.motions[1:4]):
         np.testing.assert_allclose(a.end, b.start, atol=1e-12)
     kin = cell.kin
     np.testing.assert_allclose(kin.fk(plan.phase("approach").end), plan.T_world_tcp, atol=1e-3)
@@ -174,7 +176,25 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     w.hold(plan.target, plan.T_tcp_obj)
     for q in sampled(plan.phase("to_place")):  # and is carried clear of the static cell
         assert not w.robot_collides(q, P.strict)
+    # The carry plays lift and to_place as one motion, no stop at the lift's top: from the grasp to the release,
+    # quicker, and as free: the part held from the lift's end on (where the blend takes it, the part is above the rim).
+    lift, to_place, carry = (plan.phase(n) for n in ("lift", "to_place", "carry"))
+    np.testing.assert_allclose(carry.start, lift.start, atol=1e-12)
+    np.testing.assert_allclose(carry.end, to_place.end, atol=1e-12)
+    assert [n for n, _ in carry.marks] == ["lift", "to_place"] and carry.marks[-1][1] == carry.duration
+    assert carry.duration < lift.duration + to_place.duration - 0.05
+    tr = trajectory(carry.waypoints, P.motion.v_max, P.motion.a_max, carry.speed)
+    t = np.linspace(0.0, carry.duration, 400)
+    Q = tr.state(t)[0]
+    top = dict(carry.marks)["lift"]
+    assert np.linalg.norm(kin.fk(tr.state([top])[0][0])[:3, 3] - lift_end[:3, 3]) < 0.05  # the blend cuts its corner by cm
+    for q in Q[t >= top]:
+        assert not w.robot_collides(q, P.strict)
     w.hold(None)
+    for q in Q[t < top]:
+        assert not w.robot_collides(q, P.strict)
+    assert plan.duration == pytest.approx(sum(plan.phase(n).duration for n in ("to_pregrasp", "approach", "carry")))
+    assert P.motion.joined("x", lift, dataclasses.replace(to_place, speed=0.5), P.strict, lambda: None) is None  # one speed
     # Stage 1 held at the grasp: nothing at all in the way there (the target between the fingers).
     w.set_opening(plan.opening)
     assert not w.robot_collides(plan.phase("approach").end, ALL)
