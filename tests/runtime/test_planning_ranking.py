@@ -144,8 +144,8 @@ def test_a_shallow_grasp_is_lifted_and_carried_at_the_recipes_gentler_speed():
         edited = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "shallow_last": False},
                                             "motion": {"shallow_carry_speed": 0.5}})
         cell = make_cell(edited, (T, np.full(2, 0.036), np.array([first, "other"])), SymmetryGroup(), depth=np.array(depth))
-        plan, _ = cell.planner.plan(make_scene((cell.T_world_bin @ transform(t=(0, 0, top)))[None], static=cell.static), cell.home)
-        assert plan is not None and plan.grasp_id == first
+        plan, st = cell.planner.plan(make_scene((cell.T_world_bin @ transform(t=(0, 0, top)))[None], static=cell.static), cell.home)
+        assert plan is not None and plan.grasp_id == first, st.failures
         plans[first] = plan
     for phase in ("lift", "to_place"):
         assert plans["shallow"].phase(phase).speed == 0.5 and plans["deep"].phase(phase).speed == 1.0

@@ -186,12 +186,15 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     tr = trajectory(carry.waypoints, P.motion.v_max, P.motion.a_max, carry.speed)
     t = np.linspace(0.0, carry.duration, 400)
     Q = tr.state(t)[0]
-    top = dict(carry.marks)["lift"]
-    assert np.linalg.norm(kin.fk(tr.state([top])[0][0])[:3, 3] - lift_end[:3, 3]) < 0.05  # the blend cuts its corner by cm
-    for q in Q[t >= top]:
+    j = int(np.argmin(np.max(np.abs(tr.W - lift.end), axis=1)))  # the lift's top
+    leave = tr.tau[j] - tr.b[j] / 2  # where the blend leaves the lift's line: still on it, straight over the grasp
+    assert leave < dict(carry.marks)["lift"] < carry.duration
+    at = kin.fk(tr.state([leave])[0][0])[:3, 3]
+    assert np.linalg.norm(at[:2] - plan.T_world_tcp[:2, 3]) < 1.5 * cell.planning.motion.lift_tolerance
+    for q in Q[t >= leave]:
         assert not w.robot_collides(q, P.strict)
     w.hold(None)
-    for q in Q[t < top]:
+    for q in Q[t < leave]:
         assert not w.robot_collides(q, P.strict)
     assert plan.duration == pytest.approx(sum(plan.phase(n).duration for n in ("to_pregrasp", "approach", "carry")))
     assert P.motion.joined("x", lift, dataclasses.replace(to_place, speed=0.5), P.strict, lambda: None) is None  # one speed
