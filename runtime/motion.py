@@ -40,6 +40,7 @@ _SEEDED = False
 class MotionConfig:
     planner_time: float
     planner_checks: float
+    planner_queries: float
     range: float
     check_resolution: float
     validate_resolution: float
@@ -60,6 +61,8 @@ class MotionConfig:
         speeds = {k: getattr(out, k) for k in ("approach_speed", "lift_speed", "shallow_carry_speed")}
         if bad := {k: v for k, v in speeds.items() if not 0 < v <= 1}:
             raise ConfigError(f"planning motion: speeds are fractions of the arm's limits, in (0, 1]; got {bad}")
+        if out.planner_queries < 1 or out.planner_queries != int(out.planner_queries):
+            raise ConfigError(f"planning motion: planner_queries is a count of at least 1, got {c['planner_queries']}")
         return out
 
 
@@ -159,8 +162,13 @@ class MotionPlanner:
         direct = self.checked(phase, np.stack([q_from, q_to]), check, speed)
         if direct is not None:
             return direct
-        path = self._rrt(q_from, q_to, check)
-        return None if path is None else self.checked(phase, path, check, speed)
+        for _ in range(int(self.cfg.planner_queries)):  # a path the planner's coarse checks passed may fail the dense ones
+            path = self._rrt(q_from, q_to, check)
+            if path is None:
+                return None
+            if (motion := self.checked(phase, path, check, speed)) is not None:
+                return motion
+        return None
 
     def _rrt(self, q_from: F64, q_to: F64, check: frozenset) -> F64 | None:
         self.check = check

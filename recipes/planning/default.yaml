@@ -65,6 +65,9 @@ grasp:
 motion:                    # stage 2: joint waypoints the robot plays blended, from rest to rest (runtime/timing.py)
   planner_checks: 2000     # collision checks per OMPL RRTConnect query (the budget: a seed gives one path)
   planner_time: 0.3        # s per query at most (a safety net on a very busy CPU)
+  planner_queries: 3       # queries per motion: a path RRTConnect found (checked at check_resolution) that the dense
+                           #   re-check (validate_resolution) refuses is planned again (one query: a shallow grasp's
+                           #   transport failed so in one order of the test suite)
   range: 1.0               # rad, RRTConnect's extension length
   check_resolution: 0.03   # rad, motion checks while planning (joint-space)
   validate_resolution: 0.01  # rad (max-norm), every motion handed out is re-checked this densely

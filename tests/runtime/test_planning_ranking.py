@@ -209,3 +209,13 @@ def test_the_chunks_and_batches_do_not_change_what_is_planned():
     np.testing.assert_allclose(a.T_world_tcp, b.T_world_tcp)
     assert sa.tried == sb.tried and sa.failures == sb.failures
     assert sa.failures["stage1: gripper in collision"] > 0 and sa.failures["stage1: gripper against the static cell"] > 0
+
+
+@pytest.mark.parametrize("bad", [0, 1.5])
+def test_planner_queries_that_are_no_count_are_refused(bad):
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.motion import MotionConfig
+
+    planning, _, _ = recipes()
+    with pytest.raises(ConfigError, match="planner_queries is a count"):
+        MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"planner_queries": bad}))

@@ -126,6 +126,30 @@ def test_stage2_passes_through_voxels_but_not_through_the_bin_wall(cell):
     assert mp.checked("test", wall, strict) is None
 
 
+def test_a_path_the_dense_check_refuses_is_planned_again(cell, monkeypatch):
+    """Out of the bin over its +x end wall (the direct joint path goes through it): a first RRTConnect path through the
+    wall, which the dense re-check refuses, is followed by another query; with one query per motion there is none."""
+    P, mp = cell.planner, cell.planner.motion
+    cell.world.set_scene(cell.static)
+    down = np.diag([1.0, -1.0, -1.0])
+    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, 0.12)), cell.home)
+    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, 0.12)), q0)
+    assert mp.checked("test", np.stack([q0, q1]), P.strict) is None  # through the wall
+    real, calls = type(mp)._rrt, []
+
+    def first_through_the_wall(self, a, b, check):
+        calls.append(1)
+        return np.stack([a, (a + b) / 2, b]) if len(calls) == 1 else real(self, a, b, check)
+
+    monkeypatch.setattr(type(mp), "_rrt", first_through_the_wall)
+    m = mp.free("test", q0, q1, P.strict)
+    assert m is not None and len(calls) == 2
+    assert not any(cell.world.robot_collides(q, P.strict) for q in sampled(m))
+    calls.clear()
+    monkeypatch.setattr(mp, "cfg", dataclasses.replace(mp.cfg, planner_queries=1.0))
+    assert mp.free("test", q0, q1, P.strict) is None and len(calls) == 1
+
+
 def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_free(cell):
     poses = pile(30, cell.T_world_bin, seed=4)
     rng = np.random.default_rng(4)
