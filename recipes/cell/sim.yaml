@@ -4,9 +4,11 @@
 name: sim
 seed: 0                  # same seed, same bin; reset() without a seed moves to the next one
 parts: null              # parts to drop; null: enough to fill the bin to `fill_height`
-fill_height: 0.5         # of the bin's inner height (the paper's bins held ~350 small parts)
+fill_height: 0.7         # of the bin's inner height: a full bin (the paper's held ~350 small parts). Part B: 642 parts, dropped
+                         #   in ~4 min. At 0.5 (400 parts, the heap's top 130 mm over the floor) a 30-minute run emptied the
+                         #   bin by minute 25, and the last ~30 parts, pressed against the walls, were most of its early exits
 packing: 0.3             # solid fraction of a random heap of hard parts (sets the auto count)
-max_parts: 400           # cap of the automatic count
+max_parts: 700           # cap of the automatic count (700 part B fill the bin to its rim)
 cache_dir: work/cache/sim  # convex decompositions, one per part mesh and decomposition setting
 
 physics:

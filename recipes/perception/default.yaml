@@ -73,7 +73,10 @@ pose:
                          #   below and went from scratch. Default perception, 10 min: job compute p50 3.9 -> 2.9 s
 rejection:
   enabled: true
-  margin: 0.003          # m; reject when ||t_obj|| < ||t_BB|| - margin
+  margin: 0.003          # m; reject when ||t_obj|| < ||t_BB|| - margin. Part B (a cup: seen into, its visible surface lies
+                         #   behind its centroid), Mask R-CNN, 15 simulated minutes against the truth: it rejected 264 of 7523
+                         #   correct estimates (3.5 %) and 32 of 449 wrong ones (7 %; most wrong ones are flips about the
+                         #   centroid, which this test cannot see). At 5 / 10 / 15 mm: 147 / 45 / 13 correct, 20 / 7 / 1 wrong
 buffer:
   enabled: true          # false: every estimate passes through (the paper's "No Memory")
   angle_deg: 15.0        # association: geodesic rotation distance (mod symmetry) below ...

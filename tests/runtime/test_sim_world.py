@@ -90,14 +90,14 @@ def test_a_part_outside_the_bin_leaves_it(recipe, part_a):
 
 
 @pytest.mark.slow
-def test_default_fill_reaches_about_half_the_bin(recipe, part_a):
+def test_default_fill_fills_most_of_the_bin(recipe, part_a):
     cell = SimCell(recipe, part_a)
     try:
         w = cell.world
         assert len(w.parts) == w.auto_count() > 200  # small parts: a few hundred, like the paper's bins
         tops = np.array([apply(T, part_a.mesh.vertices)[:, 2].max() for T in w.part_poses().values()])
         height = (np.percentile(tops, 95) - w.bin.T_world_bin[2, 3]) / w.bin.inner[2]
-        assert 0.35 < height < 0.8, f"heap fills {height:.2f} of the bin's height"
+        assert 0.5 < height < 0.95, f"heap fills {height:.2f} of the bin's height"
     finally:
         cell.close()
 
