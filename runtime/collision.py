@@ -162,7 +162,8 @@ class _View:
         self._fingers_of = {t: [int(k) for k in ks if self.kind[k] == FINGER] for t, ks in self._by_target.items()}
         # Against the static cell's dozen boxes one flat pass is faster (arm 7.4 -> 6.2 us, free gripper 11.5 -> 5.6 us
         # per query); against ~30 parts the per-joint tree is (free gripper 24 us against 37).
-        manager = pin.BroadPhaseManager_NaiveCollisionManager if category == "static" else pin.TreeBroadPhaseManager_NaiveCollisionManager
+        flat = category == "static"
+        manager = pin.BroadPhaseManager_NaiveCollisionManager if flat else pin.TreeBroadPhaseManager_NaiveCollisionManager
         self.manager = manager(self.model, self.geom, self.data)
 
     def sync(self, placements: dict[int, pin.SE3], allowed: int, held: int, n_targets: int) -> None:

@@ -458,7 +458,7 @@ class PickLoop:
         if outcome == "picked":  # the transport: a part turning in the pads arrives all the same; a lost one shuts them
             if carry is None:
                 self.move(plan.phase("to_place"), rec)
-            trace = self.gripper.trace(carried_from)
+                trace = self.gripper.trace(carried_from)
             rec["finger_speed_max"] = verify.while_carrying(trace)[1]
             if verify.lost(trace):
                 outcome, reason = "slip", f"the fingers closed to {trace[-1, 1] * 1e3:.2f} mm during the transport: the part fell"
