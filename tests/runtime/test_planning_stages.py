@@ -135,11 +135,14 @@ def test_a_path_the_dense_check_refuses_is_planned_again(cell, monkeypatch):
     q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, 0.12)), cell.home)
     q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, 0.12)), q0)
     assert mp.checked("test", np.stack([q0, q1]), P.strict) is None  # through the wall
-    real, calls = type(mp)._rrt, []
+    up = [cell.kin.ik(cell.T_world_bin @ transform(down, (x, 0.0, 0.35)), q0) for x in (0.15, 0.45)]
+    over = np.stack([q0, *up, q1])  # up, across above the wall, down: free (OMPL's sampling left out of the test)
+    assert mp.checked("test", over, P.strict) is not None
+    calls = []
 
     def first_through_the_wall(self, a, b, check):
         calls.append(1)
-        return np.stack([a, (a + b) / 2, b]) if len(calls) == 1 else real(self, a, b, check)
+        return np.stack([a, (a + b) / 2, b]) if len(calls) == 1 else over
 
     monkeypatch.setattr(type(mp), "_rrt", first_through_the_wall)
     m = mp.free("test", q0, q1, P.strict)
