@@ -123,12 +123,32 @@ def sample(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, dt: float, sp
 
 
 def path_times(tr: Trajectory, step: float) -> F64:
-    """Times along a motion at which its configurations are at most `step` apart (max-norm)."""
+    """Times along a motion at which its configurations are at most `step` apart (max-norm), spaced by the path the
+    joints cover rather than by the clock: a rest-to-rest move spends much of its time accelerating, and samples
+    evenly spaced in time would check its slow ends about twice as densely as needed."""
     if tr.duration <= 0.0:
         return np.zeros(1)
-    v = float(np.max(np.abs(tr.V)))  # no joint moves faster than its fastest segment
-    n = max(1, int(np.ceil(tr.duration * v / step)))
-    return np.linspace(0.0, tr.duration, n + 1)
+    # The motion's pieces, in order: blend 0, line 0, blend 1, ..., blend n. On each, the fastest joint's speed f is
+    # at most the chord between its end values: constant on a line, and on a blend (every joint's velocity linear
+    # in t) a maximum of convex functions. S, the integral of that chord, bounds every joint's travel.
+    n = len(tr.T)
+    Vp = np.vstack([np.zeros((1, tr.V.shape[1])), tr.V, np.zeros((1, tr.V.shape[1]))])  # rest before and after
+    speed = np.max(np.abs(Vp), axis=1)  # (n + 2,)
+    ta = np.empty(2 * n + 1)
+    ta[0::2], ta[1::2] = tr.tau - tr.b / 2, tr.tau[:-1] + tr.b[:-1] / 2
+    fa, fb = np.empty(2 * n + 1), np.empty(2 * n + 1)
+    fa[0::2], fb[0::2] = speed[:-1], speed[1:]
+    fa[1::2] = fb[1::2] = speed[1:-1]
+    d = np.maximum(np.diff(np.append(ta, tr.duration)), 0.0)
+    S0 = np.concatenate([[0.0], np.cumsum(d * (fa + fb) / 2)])
+    # Levels `step` apart along S; each one's time solves fa u + (fb - fa) u^2 / (2 d) = x on its piece.
+    spacing = step * (1 - 1e-9)  # rounding must not stretch a gap past the step
+    L = np.arange(1, int(np.ceil(S0[-1] / spacing))) * spacing
+    p = np.clip(np.searchsorted(S0, L, side="right") - 1, 0, len(d) - 1)
+    x, c = L - S0[p], np.where(d[p] > 0, (fb[p] - fa[p]) / (2 * np.maximum(d[p], 1e-300)), 0.0)
+    root = fa[p] + np.sqrt(np.maximum(fa[p] ** 2 + 4 * c * x, 0.0))
+    u = np.where(root > 0, 2 * x / np.maximum(root, 1e-300), 0.0)
+    return np.concatenate([[0.0], np.minimum(ta[p] + np.minimum(u, d[p]), tr.duration), [tr.duration]])
 
 
 def path_points(tr: Trajectory, step: float) -> F64:

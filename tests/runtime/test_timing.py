@@ -55,5 +55,21 @@ def test_a_bent_line_is_crossed_without_stopping_and_its_corners_cut_by_at_most_
 def test_path_points_are_no_further_apart_than_the_step():
     W = np.array([[0.0] * 6, [1.0, 0.5, 0, 0, 0, 0], [1.0, -0.5, 0.3, 0, 0, 0]])
     P = timing.path_points(timing.trajectory(W, V, A), 0.01)
-    assert np.abs(np.diff(P, axis=0)).max() <= 0.01 + 1e-12
+    assert np.abs(np.diff(P, axis=0)).max() <= 0.01
     np.testing.assert_allclose(P[[0, -1]], W[[0, -1]], atol=1e-9)
+    rng = np.random.default_rng(3)
+    for _ in range(50):  # any path, any speed
+        tr = timing.trajectory(rng.normal(size=(int(rng.integers(2, 7)), 6)) * rng.uniform(0.01, 1.0), V, A, rng.uniform(0.2, 1.0))
+        t = timing.path_times(tr, 0.01)
+        assert np.all(np.diff(t) >= 0) and t[0] == 0.0 and t[-1] == tr.duration
+        assert np.abs(np.diff(tr.state(t)[0], axis=0)).max() <= 0.01
+
+
+def test_path_points_follow_the_path_not_the_clock():
+    # A rest-to-rest move of one joint: as many points as its length needs, though it accelerates for half its time.
+    for length in (0.05, 0.5, 2.0):
+        W = np.zeros((2, 6))
+        W[1, 0] = length
+        tr = timing.trajectory(W, V, A)
+        assert len(timing.path_points(tr, 0.01)) <= np.ceil(length / 0.01) + 2
+        assert tr.duration * np.pi / 0.01 > 1.3 * length / 0.01  # evenly in time: 30-100 % more
