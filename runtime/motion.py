@@ -41,6 +41,7 @@ class MotionConfig:
     planner_time: float
     planner_checks: float
     planner_queries: float
+    via_rise: float
     range: float
     check_resolution: float
     validate_resolution: float
@@ -63,6 +64,8 @@ class MotionConfig:
             raise ConfigError(f"planning motion: speeds are fractions of the arm's limits, in (0, 1]; got {bad}")
         if out.planner_queries < 1 or out.planner_queries != int(out.planner_queries):
             raise ConfigError(f"planning motion: planner_queries is a count of at least 1, got {c['planner_queries']}")
+        if out.via_rise < 0:
+            raise ConfigError(f"planning motion: via_rise is a height in m, >= 0 (0: no via point), got {c['via_rise']}")
         return out
 
 
@@ -153,7 +156,8 @@ class MotionPlanner:
         return Motion(phase, W, first.speed, tr.duration, ((first.phase, float(tr.tau[j])), (second.phase, tr.duration)))
 
     def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0) -> Motion | None:
-        """A collision-free motion between two configurations at `speed` (None: none found in time)."""
+        """A collision-free motion between two configurations at `speed` (None: none found in time): the straight
+        joint path, else through one via point above it (`via`), else RRTConnect's."""
         check = frozenset(check)
         q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
         self.check = check
@@ -162,6 +166,9 @@ class MotionPlanner:
         direct = self.checked(phase, np.stack([q_from, q_to]), check, speed)
         if direct is not None:
             return direct
+        if (q_via := self.via(q_from, q_to)) is not None:
+            if (over := self.checked(phase, np.stack([q_from, q_via, q_to]), check, speed)) is not None:
+                return over
         for _ in range(int(self.cfg.planner_queries)):  # a path the planner's coarse checks passed may fail the dense ones
             path = self._rrt(q_from, q_to, check)
             if path is None:
@@ -169,6 +176,17 @@ class MotionPlanner:
             if (motion := self.checked(phase, path, check, speed)) is not None:
                 return motion
         return None
+
+    def via(self, q_from: F64, q_to: F64) -> F64 | None:
+        """The joints halfway between two configurations with the TCP raised by `via_rise` (None: none, or
+        unreachable). A joint-space line dips between its ends; what it then grazes is mostly the bin's wall, and a
+        path over it, blended through, is about as quick."""
+        if self.cfg.via_rise <= 0:
+            return None
+        mid = (q_from + q_to) / 2
+        T = self.kin.fk(mid)
+        T[2, 3] += self.cfg.via_rise  # world z is up
+        return self.kin.ik(T, mid, restarts=False)
 
     def _rrt(self, q_from: F64, q_to: F64, check: frozenset) -> F64 | None:
         self.check = check

@@ -68,6 +68,10 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   planner_queries: 3       # queries per motion: a path RRTConnect found (checked at check_resolution) that the dense
                            #   re-check (validate_resolution) refuses is planned again (one query: a shallow grasp's
                            #   transport failed so in one order of the test suite)
+  via_rise: 0.10           # m: where a free motion's straight joint path collides, one path through the joints halfway
+                           #   with the TCP raised this much is tried before RRTConnect (0: none). The carry's straight
+                           #   path grazes the bin's wall with the part in 27 of 40 plans (make bench ONLY=planning); over
+                           #   it, the transport is checked in 162 instead of 470 collision queries, and is 1.8 % quicker
   range: 1.0               # rad, RRTConnect's extension length
   check_resolution: 0.03   # rad, motion checks while planning (joint-space)
   validate_resolution: 0.01  # rad (max-norm), every motion handed out is re-checked this densely

@@ -219,3 +219,12 @@ def test_planner_queries_that_are_no_count_are_refused(bad):
     planning, _, _ = recipes()
     with pytest.raises(ConfigError, match="planner_queries is a count"):
         MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"planner_queries": bad}))
+
+
+def test_a_negative_via_rise_is_refused():
+    from pickalo.runtime.errors import ConfigError
+    from pickalo.runtime.motion import MotionConfig
+
+    planning, _, _ = recipes()
+    with pytest.raises(ConfigError, match="via_rise is a height"):
+        MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"via_rise": -0.1}))

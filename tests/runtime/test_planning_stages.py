@@ -145,12 +145,35 @@ def test_a_path_the_dense_check_refuses_is_planned_again(cell, monkeypatch):
         return np.stack([a, (a + b) / 2, b]) if len(calls) == 1 else over
 
     monkeypatch.setattr(type(mp), "_rrt", first_through_the_wall)
+    monkeypatch.setattr(mp, "cfg", dataclasses.replace(mp.cfg, via_rise=0.0))  # RRTConnect's paths only
     m = mp.free("test", q0, q1, P.strict)
     assert m is not None and len(calls) == 2
     assert not any(cell.world.robot_collides(q, P.strict) for q in sampled(m))
     calls.clear()
     monkeypatch.setattr(mp, "cfg", dataclasses.replace(mp.cfg, planner_queries=1.0))
     assert mp.free("test", q0, q1, P.strict) is None and len(calls) == 1
+
+
+def test_a_motion_whose_straight_path_hits_the_wall_goes_over_it_before_any_rrt(cell, monkeypatch):
+    """Out of the bin over its +x end wall, the TCP 1 cm below the rim: the via point (halfway, raised by via_rise) is tried before RRTConnect;
+    its path is free and blended, and without it the motion is RRTConnect's."""
+    P, mp = cell.planner, cell.planner.motion
+    cell.world.set_scene(cell.static)
+    down = np.diag([1.0, -1.0, -1.0])
+    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, 0.198)), cell.home)
+    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, 0.198)), q0)
+    assert mp.checked("test", np.stack([q0, q1]), P.strict) is None  # through the wall
+    calls = []
+    real = type(mp)._rrt
+    monkeypatch.setattr(type(mp), "_rrt", lambda self, a, b, check: calls.append(1) or real(self, a, b, check))
+    m = mp.free("test", q0, q1, P.strict)
+    assert m is not None and not calls and len(m.waypoints) == 3
+    q_via = m.waypoints[1]
+    mid = cell.kin.fk((q0 + q1) / 2)
+    np.testing.assert_allclose(cell.kin.fk(q_via)[:3, 3], mid[:3, 3] + [0.0, 0.0, mp.cfg.via_rise], atol=1e-3)
+    assert not any(cell.world.robot_collides(q, P.strict) for q in sampled(m))
+    monkeypatch.setattr(mp, "cfg", dataclasses.replace(mp.cfg, via_rise=0.0))
+    assert mp.free("test", q0, q1, P.strict) is not None and calls  # RRTConnect's
 
 
 def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_free(cell):
