@@ -38,6 +38,9 @@ compute_clock: wall      # a job's compute as the robot waits for it: wall | thr
 
 grip_force: 100.0        # N, closing force (the gripper recipe's range clamps it)
 release_margin: 0.01     # m: to release, the fingers open this much wider than the part
+release_on_the_move: true  # the arm leaves for the next viewpoint as the fingers open, 25 cm over the tray (the part
+                         #   falls out of them as they part; the move was checked with them wide open). Off: it waits
+                         #   the ~0.2 s the fingers take to open and stop
 disturb_radius: ${perception.buffer.disturbed_radius}  # m (one number with the buffer's): masked time: the pick under
                          #   way may move the parts this close (centroids) to its own, so the worker does not offer them
                          #   as targets meanwhile, and a plan that still aims at one is made again from a fresh frame

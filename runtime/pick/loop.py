@@ -66,6 +66,7 @@ from pickalo.runtime.pick.worker import Blocked, Job, JobResult, Worker, WorkerF
 from pickalo.runtime.viewpoints import Viewpoint, Viewpoints
 
 FAULTS = ("collision", "planning_timeout", "camera")
+STEP_TIMES = ("depth_s", "segment_s", "pose_s", "buffer_scene_s")  # where a job's perception time went (wall s), logged
 ACTIONS = ("continue", "stop")
 
 
@@ -82,6 +83,7 @@ class LoopConfig:
     window_s: float  # metrics window
     start_tolerance: float  # rad: a plan must start where the robot stands
     release_margin: float  # m: the fingers open this much wider than the part to let it go
+    release_on_the_move: bool  # the arm leaves as the fingers open (it does not wait for them)
     disturb_radius: float  # m: an overlapped plan whose target lies this close to the part just picked is redone
     recover_speed: float  # fraction of the arm's limits for backing out after a protective stop
     recover_tries: int  # tries at it (each from where the last stopped) before the run stops
@@ -90,12 +92,12 @@ class LoopConfig:
     def from_recipe(cls, cfg: Any) -> LoopConfig:
         c = to_plain(cfg)
         try:
-            switches = {k: c[k] for k in ("masked", "recheck")}
+            switches = {k: c[k] for k in ("masked", "recheck", "release_on_the_move")}
             on_fault = {k: str(c["faults"][k]) for k in FAULTS}
             out = cls(bool(c["masked"]), bool(c["recheck"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
                       Verification.from_recipe(c["verify"]), on_fault, int(c["faults"]["max_in_row"]),
                       int(c["stop"]["early_exits_in_row"]), float(c["window_minutes"]) * 60.0, float(c["start_tolerance"]),
-                      float(c["release_margin"]), float(c["disturb_radius"]), float(c["faults"]["recover_speed"]),
+                      float(c["release_margin"]), bool(c["release_on_the_move"]), float(c["disturb_radius"]), float(c["faults"]["recover_speed"]),
                       int(c["faults"]["recover_tries"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"run recipe lacks or mistypes {e}; see recipes/run.yaml") from e
@@ -383,7 +385,7 @@ class PickLoop:
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
-                                    "poses", "from_prior", "rejected") if k in info},
+                                    "poses", "from_prior", "rejected", *STEP_TIMES) if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
             rec["truth"] = gt
@@ -464,7 +466,7 @@ class PickLoop:
                 outcome, reason = "slip", f"the fingers closed to {trace[-1, 1] * 1e3:.2f} mm during the transport: the part fell"
         self.phase = "release"
         t = self.clock()
-        self.gripper.open(max(self.gripper.width(), plan.width) + self.cfg.release_margin)
+        self.gripper.open(max(self.gripper.width(), plan.width) + self.cfg.release_margin, wait=not self.cfg.release_on_the_move)
         rec["phases"]["release"] = [t, self.clock()]
         self.move(pick.to_view if "to_place" in rec["phases"] else pick.retreat, rec)
         self.here = pick.view
@@ -491,7 +493,7 @@ class PickLoop:
             "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels", *STEP_TIMES,
                                     "instances", "poses", "from_prior") if k in info},
         }
         self.iteration += 1

@@ -30,7 +30,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 
 `compute_s` is what a job cost on the run's compute clock (wall time, or the worker
 thread's CPU time with compute_clock=thread), `compute_cpu_s` the worker thread's CPU time,
-`wait_s` what the robot waited for it.
+`wait_s` what the robot waited for it; `depth_s`, `segment_s`, `pose_s` and `buffer_scene_s` the
+wall seconds its perception spent on depth, masks, pose estimates, and the buffer and scene model.
 
 Metrics: SR = picked / attempts; EER = early exits / iterations (attempts + early exits);
 MPPH = picks per hour of the cell clock.

@@ -49,7 +49,7 @@ def config(masked: bool, minutes: float = 1.0, **over) -> LoopConfig:
     c = dict(masked=masked, recheck=True, minutes=minutes, grip_force=100.0, verify=Verification(1e-4, 1e-4, 0.1),
              on_fault={"collision": "stop", "planning_timeout": "continue", "camera": "continue"},
              max_faults_in_row=3, max_early_exits_in_row=5, window_s=30.0, start_tolerance=1e-6,
-             release_margin=0.01, disturb_radius=0.0, recover_speed=1.0, recover_tries=3)
+             release_margin=0.01, release_on_the_move=False, disturb_radius=0.0, recover_speed=1.0, recover_tries=3)
     c.update(over)
     return LoopConfig(**c)
 

@@ -62,6 +62,17 @@ def test_masked_time_takes_compute_off_the_critical_path(tmp_path):
     assert s_on["robot_wait_s"] == pytest.approx(cost)
 
 
+def test_a_release_on_the_move_takes_the_fingers_off_the_critical_path(tmp_path):
+    """The arm leaves for the next viewpoint as the fingers open: an attempt takes its motions and the close only."""
+    _, rec, _, _ = run(tmp_path, True, 1.0, release_on_the_move=True)
+    att = attempts(rec)
+    assert len(att) >= 5 and all(r["outcome"] == "picked" for r in att)
+    for r in att:
+        release, to_view = r["phases"]["release"], r["phases"]["to_view"]
+        assert release[0] == release[1] == to_view[0]
+        assert r["t"] - r["t_start"] == pytest.approx(r["motion_s"] + sc.CLOSE_S, abs=1e-9)
+
+
 def test_compute_longer_than_a_pick_is_waited_for_only_beyond_the_motion(tmp_path):
     cost = 6.0
     _, rec, robot, _ = run(tmp_path, True, cost, minutes=1.5)

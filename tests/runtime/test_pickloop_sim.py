@@ -87,6 +87,8 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     picked = [r for r in att if r["outcome"] == "picked"]
     assert all({"to_pregrasp", "approach", "close", "lift", "to_place", "release", "to_view"} <= set(r["phases"]) for r in picked)
     assert all(r["planning_ms"] > 0 and r["grasp_id"] and 0 < r["confidence"] <= 1 for r in picked)
+    # Where a job's time went (a pick planned again at a recheck perceived nothing)
+    assert any(r.get("pose_s", 0) > 0 and r["segment_s"] > 0 and r["depth_s"] >= 0 and r["buffer_scene_s"] > 0 for r in picked)
     # Why the plan tried what it tried: every candidate before the chosen one failed for one logged reason.
     assert all(sum(r["failures"].values()) == r["tried"] - 1 for r in att)
     # The simulator's word on each attempt's part (logged, never used): the delivered ones are the parts out of the bin.
@@ -94,7 +96,8 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert 1 <= sum(r["truth"]["left_bin"] for r in att) <= removed
     assert sum(r["truth"]["left_bin"] for r in picked) >= 1
     assert all((r["truth"]["landed"] is None) != r["truth"]["left_bin"] for r in att)
-    assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it
+    assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it ...
+    assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
 
 
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
