@@ -126,15 +126,20 @@ class PickPlan:
     width: float  # the part's width between the pads (closing stops here)
     opening: float  # the gripper's opening during the approach
     T_tcp_obj: F64  # where the part sits in the closed gripper
-    motions: tuple[Motion, ...]  # to_pregrasp, approach, (close), lift, to_place, (release); and where it is free, carry:
-    #   lift and to_place joined (MotionPlanner.joined), what the robot plays when the grasp holds
+    motions: tuple[Motion, ...]  # to_pregrasp, approach, (close), lift, then to the release: where it is free the carry (the
+    #   lift blended into the transport, MotionPlanner.joined: what the robot plays when the grasp holds), else to_place.
+    #   The lift alone is the way out of the bin after an empty grasp
 
     @property
     def duration(self) -> float:
         """s of arm motion as played with the grasp holding (the gripper's closing and opening not included)."""
-        carry = self.get("carry")
-        skip = ("lift", "to_place") if carry is not None else ("carry",)
+        skip = ("lift",) if self.get("carry") is not None else ()
         return float(sum(m.duration for m in self.motions if m.phase not in skip))
+
+    @property
+    def release(self) -> F64:
+        """The joints at the release (the end of the carry or of to_place)."""
+        return self.motions[-1].end
 
     def get(self, name: str) -> Motion | None:
         """The motion of that phase, or None where the plan has none (carry)."""
@@ -455,20 +460,26 @@ class GraspPlanner:
         q_place = self.kin.ik(self.place_for(self.kin.fk(lift.end)), lift.end)
         if q_place is None:
             return "stage2: place pose unreachable"
-        to_place = mp.free("to_place", lift.end, q_place, check, carry)
-        if to_place is None:
+
+        def transport(W: F64) -> Motion | None:
+            """The lift blended into the transport along W, no stop at its top (~0.2 s a pick), where that is free: the
+            lift's stretch checked as the lift was (the part not yet held), the rest with the part; else W alone."""
+            w.hold(None)
+            if (joined := mp.joined("carry", lift, W, "to_place", check, lambda: w.hold(p, T_tcp_obj))) is not None:
+                return joined
+            w.hold(p, T_tcp_obj)
+            return mp.checked("to_place", W, check, carry)
+
+        moved = mp.free("to_place", lift.end, q_place, check, carry, accept=transport)
+        if moved is None:
             return "stage2: no motion to the place pose"
-        # The lift blended into the transport, no stop at its top (~0.2 s a pick), where that is free too: the lift's
-        # stretch checked as the lift was (the part not yet held), the rest with the part.
-        w.hold(None)
-        joined = mp.joined("carry", lift, to_place, check, lambda: w.hold(p, T_tcp_obj))
         w.hold(None)
         w.set_opening(opening)
         to_pre = mp.free("to_pregrasp", q_start, q_pre, check)
         if to_pre is None:
             return "stage2: no motion to the pre-grasp"
         return PickPlan(p, targets.ids[p].item(), str(self.candidates.ids[m]), score, T, float(self.candidates.width[m]),
-                        opening, T_tcp_obj, (to_pre, approach, lift, to_place, *([joined] if joined else [])))
+                        opening, T_tcp_obj, (to_pre, approach, lift, moved))
 
     def place_for(self, T_world_tcp: F64) -> F64:
         """The release pose turned about the vertical to the TCP's current heading (the part

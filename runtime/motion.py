@@ -17,7 +17,7 @@ import time
 import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Any
 
 import numpy as np
@@ -136,13 +136,16 @@ class MotionPlanner:
         """Whether every configuration is free (ends first, then ever finer midpoints: a blocked stretch shows early)."""
         return all(self.valid(P[k]) for k in _bisection_order(len(P)))
 
-    def joined(self, phase: str, first: Motion, second: Motion, check: Iterable[str], then: Callable[[], None]) -> Motion | None:
-        """`first` then `second` as one motion, blended through the waypoint they share instead of stopping there, and
-        checked as they were: up to where the blend leaves `first`'s path in the world as it is, from there on after
-        `then()` changed it (the part now held). None where that fails, or where they go at different speeds."""
-        if first.speed != second.speed or np.max(np.abs(first.end - second.start)) > 1e-9:
+    def joined(self, phase: str, first: Motion, waypoints: F64, second: str, check: Iterable[str], then: Callable[[], None]
+               ) -> Motion | None:
+        """`first` then the path through `waypoints` (phase `second`, from first's end at first's speed) as one motion,
+        blended through the waypoint they share instead of stopping there, and checked as `first` was up to where the
+        blend leaves its path, in the world as it is; from there on after `then()` changed it (the part now held).
+        None where that fails."""
+        W2 = np.asarray(waypoints, dtype=np.float64)
+        if np.max(np.abs(first.end - W2[0])) > 1e-9:
             return None
-        W = np.vstack([first.waypoints, second.waypoints[1:]])
+        W = np.vstack([first.waypoints, W2[1:]])
         tr = trajectory(W, self.v_max, self.a_max, first.speed)
         j = int(np.argmin(np.max(np.abs(tr.W - first.end), axis=1)))  # the shared waypoint
         t = path_times(tr, self.cfg.validate_resolution)
@@ -153,27 +156,28 @@ class MotionPlanner:
         then()
         if not self._all_valid(P[late]):
             return None
-        return Motion(phase, W, first.speed, tr.duration, ((first.phase, float(tr.tau[j])), (second.phase, tr.duration)))
+        return Motion(phase, W, first.speed, tr.duration, ((first.phase, float(tr.tau[j])), (second, tr.duration)))
 
-    def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0) -> Motion | None:
+    def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0,
+             accept: Callable[[F64], Motion | None] | None = None) -> Motion | None:
         """A collision-free motion between two configurations at `speed` (None: none found in time): the straight
-        joint path, else through one via point above it (`via`), else RRTConnect's."""
+        joint path, else through one via point above it (`via`), else RRTConnect's. `accept`: what a path found
+        becomes (None: refused); by default the path itself, checked densely."""
+        accept = accept or partial(self.checked, phase, check=check, speed=speed)
         check = frozenset(check)
         q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
         self.check = check
         if not (self.valid(q_from) and self.valid(q_to)):
             return None
-        direct = self.checked(phase, np.stack([q_from, q_to]), check, speed)
-        if direct is not None:
+        if (direct := accept(np.stack([q_from, q_to]))) is not None:
             return direct
-        if (q_via := self.via(q_from, q_to)) is not None:
-            if (over := self.checked(phase, np.stack([q_from, q_via, q_to]), check, speed)) is not None:
-                return over
+        if (q_via := self.via(q_from, q_to)) is not None and (over := accept(np.stack([q_from, q_via, q_to]))) is not None:
+            return over
         for _ in range(int(self.cfg.planner_queries)):  # a path the planner's coarse checks passed may fail the dense ones
             path = self._rrt(q_from, q_to, check)
             if path is None:
                 return None
-            if (motion := self.checked(phase, path, check, speed)) is not None:
+            if (motion := accept(path)) is not None:
                 return motion
         return None
 

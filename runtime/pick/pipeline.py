@@ -43,7 +43,7 @@ from pickalo.runtime.viewpoints import Viewpoint
 
 @dataclass(frozen=True)
 class Pick:
-    plan: PickPlan  # to_pregrasp, approach, lift, to_place
+    plan: PickPlan  # to_pregrasp, approach, lift, carry (or to_place)
     to_view: Motion  # place -> the next viewpoint (nothing held)
     retreat: Motion  # top of the lift -> the next viewpoint (after an empty grasp or a slip)
     view: Viewpoint  # the next viewpoint
@@ -230,7 +230,7 @@ class PickPipeline:
                     planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
         if plan is None:
             return None
-        to_view = self.planner.move("to_view", plan.phase("to_place").end, job.next_view.q)
+        to_view = self.planner.move("to_view", plan.release, job.next_view.q)
         retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
         if to_view is None or retreat is None:
             info["failures"]["no motion to the next viewpoint"] = 1

@@ -147,10 +147,10 @@ def test_a_shallow_grasp_is_lifted_and_carried_at_the_recipes_gentler_speed():
         plan, st = cell.planner.plan(make_scene((cell.T_world_bin @ transform(t=(0, 0, top)))[None], static=cell.static), cell.home)
         assert plan is not None and plan.grasp_id == first, st.failures
         plans[first] = plan
-    for phase in ("lift", "to_place"):
+    for phase in ("lift", "carry"):
         assert plans["shallow"].phase(phase).speed == 0.5 and plans["deep"].phase(phase).speed == 1.0
     assert plans["shallow"].phase("approach").speed == plans["deep"].phase("approach").speed == planning.motion.approach_speed
-    assert plans["shallow"].phase("to_place").duration > 1.5 * plans["deep"].phase("to_place").duration
+    assert plans["shallow"].phase("carry").duration > 1.5 * plans["deep"].phase("carry").duration
 
 
 @pytest.mark.parametrize("bad", [0.0, 1.5])

@@ -186,10 +186,11 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     assert plan is not None, stats.failures
     assert plan.track_id == 100 + plan.target and stats.t_planning > 0
     phases = [m.phase for m in plan.motions]
-    assert phases == ["to_pregrasp", "approach", "lift", "to_place", "carry"]
+    assert phases == ["to_pregrasp", "approach", "lift", "carry"]
     np.testing.assert_allclose(plan.motions[0].start, cell.home)
-    for a, b in zip(plan.motions[:4], plan.motions[1:4]):
+    for a, b in zip(plan.motions[:2], plan.motions[1:3]):
         np.testing.assert_allclose(a.end, b.start, atol=1e-12)
+    np.testing.assert_allclose(plan.phase("carry").start, plan.phase("lift").start, atol=1e-12)  # from the grasp on
     kin = cell.kin
     np.testing.assert_allclose(kin.fk(plan.phase("approach").end), plan.T_world_tcp, atol=1e-3)
     # The lift is vertical and ends with the part's lowest point clear of the rim.
@@ -201,7 +202,7 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     assert rise == pytest.approx(max(cell.planning.grasp.lift, P.rim_z + cell.planning.grasp.rim_clearance - lowest), abs=1e-3)
     assert rise > cell.planning.grasp.lift  # in this bin the rim is the binding one
     # The release: the recipe's place position and tool axis, the yaw the TCP had after the lift.
-    place = kin.fk(plan.phase("to_place").end)
+    place = kin.fk(plan.release)
     np.testing.assert_allclose(place[:3, 3], P.T_world_place[:3, 3], atol=1e-3)
     np.testing.assert_allclose(place[:3, 2], P.T_world_place[:3, 2], atol=1e-3)
     heading = lift_end[:2, 0] / np.linalg.norm(lift_end[:2, 0])
@@ -224,15 +225,14 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     for q in sampled(plan.phase("lift")):  # the part rises along its own column from what it rested on
         assert not w.robot_collides(q, P.strict)
     w.hold(plan.target, plan.T_tcp_obj)
-    for q in sampled(plan.phase("to_place")):  # and is carried clear of the static cell
-        assert not w.robot_collides(q, P.strict)
-    # The carry plays lift and to_place as one motion, no stop at the lift's top: from the grasp to the release,
-    # quicker, and as free: the part held from the lift's end on (where the blend takes it, the part is above the rim).
-    lift, to_place, carry = (plan.phase(n) for n in ("lift", "to_place", "carry"))
-    np.testing.assert_allclose(carry.start, lift.start, atol=1e-12)
-    np.testing.assert_allclose(carry.end, to_place.end, atol=1e-12)
+    # The carry plays the lift and the transport as one motion, no stop at the lift's top: from the grasp to the
+    # release, quicker than the two apart, and free: the part held from where the blend leaves the lift's line on
+    # (the part above the rim there), clear of the static cell.
+    lift, carry = plan.phase("lift"), plan.phase("carry")
+    np.testing.assert_allclose(carry.waypoints[: len(lift.waypoints)], lift.waypoints, atol=1e-12)
+    to_place = duration(carry.waypoints[len(lift.waypoints) - 1:], P.motion.v_max, P.motion.a_max, carry.speed)
     assert [n for n, _ in carry.marks] == ["lift", "to_place"] and carry.marks[-1][1] == carry.duration
-    assert carry.duration < lift.duration + to_place.duration - 0.05
+    assert carry.duration < lift.duration + to_place - 0.05
     tr = trajectory(carry.waypoints, P.motion.v_max, P.motion.a_max, carry.speed)
     t = np.linspace(0.0, carry.duration, 400)
     Q = tr.state(t)[0]
@@ -247,12 +247,34 @@ def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_fre
     for q in Q[t < leave]:
         assert not w.robot_collides(q, P.strict)
     assert plan.duration == pytest.approx(sum(plan.phase(n).duration for n in ("to_pregrasp", "approach", "carry")))
-    assert P.motion.joined("x", lift, dataclasses.replace(to_place, speed=0.5), P.strict, lambda: None) is None  # one speed
     # Stage 1 held at the grasp: nothing at all in the way there (the target between the fingers).
     w.set_opening(plan.opening)
     assert not w.robot_collides(plan.phase("approach").end, ALL)
     for m in plan.motions:
         assert m.duration == pytest.approx(duration(m.waypoints, P.motion.v_max, P.motion.a_max, m.speed))
+
+
+def test_where_the_carry_is_not_free_the_plan_keeps_the_lift_and_the_transport_apart(cell, monkeypatch):
+    poses = pile(30, cell.T_world_bin, seed=4)
+    scene = make_scene(poses[:22], np.full(22, 0.8), cell.static, surface_points(poses[22:]), ids=range(100, 122))
+    P = cell.planner
+    monkeypatch.setattr(P.motion, "joined", lambda *a, **k: None)  # as if every blend through the lift's top collided
+    plan, stats = P.plan(scene, cell.home)
+    assert plan is not None, stats.failures
+    assert [m.phase for m in plan.motions] == ["to_pregrasp", "approach", "lift", "to_place"]
+    lift, to_place = plan.phase("lift"), plan.phase("to_place")
+    np.testing.assert_allclose(lift.end, to_place.start, atol=1e-12)
+    np.testing.assert_allclose(plan.release, to_place.end)
+    assert plan.duration == pytest.approx(sum(m.duration for m in plan.motions))
+    w = cell.world
+    w.allow(plan.target)
+    w.set_opening(plan.width)
+    w.hold(plan.target, plan.T_tcp_obj)
+    try:
+        assert not any(w.robot_collides(q, P.strict) for q in sampled(to_place))  # checked with the part held
+    finally:
+        w.hold(None)
+        w.allow(None)
 
 
 def test_where_the_cell_stopped_an_approach_the_fingers_way_on_is_occupied(cell):
