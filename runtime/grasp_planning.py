@@ -442,8 +442,8 @@ class GraspPlanner:
         w.allow(p)
         w.hold(None)
         w.set_opening(opening)
-        approach = mp.straight("approach", q_pre, T, check, mp.cfg.approach_speed)
-        if approach is None or np.max(np.abs(approach.end - q_grasp)) > mp.cfg.same_branch:
+        approach = mp.straight("approach", q_pre, T, check, mp.cfg.approach_speed, q_to=q_grasp)  # stage 1's branch
+        if approach is None:
             return "stage2: approach blocked"
         T_tcp_obj = inverse(T) @ targets.poses[p]
         w.set_opening(self.candidates.width[m])

@@ -47,7 +47,6 @@ class MotionConfig:
     validate_resolution: float
     cartesian_tolerance: float
     lift_tolerance: float
-    same_branch: float
     approach_speed: float
     lift_speed: float
     shallow_carry_speed: float
@@ -217,14 +216,15 @@ class MotionPlanner:
         return out
 
     def straight(self, phase: str, q_from: F64, T_to: F64, check: Iterable[str], speed: float, frame: str = "tcp",
-                 tolerance: float | None = None) -> Motion | None:
+                 tolerance: float | None = None, q_to: F64 | None = None) -> Motion | None:
         """Translate `frame` in a straight line from where q_from puts it to T_to's position, orientation
-        held, within `tolerance` of the line (default: cartesian_tolerance)."""
+        held, within `tolerance` of the line (default: cartesian_tolerance); `q_to`: the joints there where
+        already known (stage 1's grasp), else IK's nearest to q_from."""
         tol = self.cfg.cartesian_tolerance if tolerance is None else float(tolerance)
         q_from = np.asarray(q_from, dtype=np.float64)
         T_from = self.kin.fk(q_from, frame)
         p0, p1 = T_from[:3, 3].copy(), np.asarray(T_to, dtype=np.float64)[:3, 3]
-        q_end = self.kin.ik(_at(T_from, p1), q_from, frame, restarts=False)
+        q_end = self.kin.ik(_at(T_from, p1), q_from, frame, restarts=False) if q_to is None else np.asarray(q_to, dtype=np.float64)
         if q_end is None:
             return None
         knots = self._subdivide(q_from, q_end, 0.0, 1.0, p0, p1, T_from, frame, tol, 0)

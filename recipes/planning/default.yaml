@@ -77,7 +77,6 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   validate_resolution: 0.01  # rad (max-norm), every motion handed out is re-checked this densely
   cartesian_tolerance: 0.001 # m, the straight approach: joint segments stay this close to the line
   lift_tolerance: 0.005    # m, the same for the lift (the part rises in free space above its place)
-  same_branch: 0.05        # rad, the approach must end this close to the stage-1 grasp joints (no branch flip)
   approach_speed: 0.5      # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
                            #   x 0.5^2). 0.35 took 0.72 s for 5 cm, 0.5 takes 0.50 s; 0.5 once rammed parts into the heap
                            #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way
