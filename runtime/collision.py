@@ -156,6 +156,7 @@ class _View:
                 self.data.collisionRequests[int(k)].security_margin = body.part_clearance
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
+        self.synced = -1  # the body's `moved` count when they were last brought up to date
         self.active = np.ones(len(self.kind), bool)
         self._by_target = {int(t): np.flatnonzero(self.target == t) for t in np.unique(self.target) if t >= 0}
         self._held_pairs = np.flatnonzero(self.kind == HELD)
@@ -166,12 +167,15 @@ class _View:
         manager = pin.BroadPhaseManager_NaiveCollisionManager if flat else pin.TreeBroadPhaseManager_NaiveCollisionManager
         self.manager = manager(self.model, self.geom, self.data)
 
-    def sync(self, placements: dict[int, pin.SE3], allowed: int, held: int, n_targets: int) -> None:
-        """Place the moving pieces as the body has them; activate exactly the pairs that count."""
-        for gid, pl in placements.items():
-            if gid < self.first and self.placed.get(gid) is not pl:
-                self.geom.geometryObjects[gid].placement = pl
-                self.placed[gid] = pl
+    def sync(self, placements: dict[int, pin.SE3], moved: int, allowed: int, held: int, n_targets: int) -> None:
+        """Place the moving pieces as the body has them (`moved`: its count of placements made, so an unchanged body
+        costs nothing here); activate exactly the pairs that count."""
+        if moved != self.synced:
+            for gid, pl in placements.items():
+                if gid < self.first and self.placed.get(gid) is not pl:
+                    self.geom.geometryObjects[gid].placement = pl
+                    self.placed[gid] = pl
+            self.synced = moved
         state = (allowed, held, n_targets)
         if self.state == state:
             return
@@ -214,16 +218,18 @@ class _Body:
         self.part_clearance = 0.0  # how far the gripper keeps from targets and voxels (coal's security margin)
         self.views: dict[str, _View | None] = {c: None for c in CATEGORIES}
         self.placements: dict[int, pin.SE3] = {}  # moving-piece placements that differ from robot_geom
+        self.moved = 0  # placements made so far (views sync only after a change)
 
     def place(self, gid: int, placement: pin.SE3) -> None:
         """Move a piece on its joint (a finger sliding, the held part); views follow when queried."""
         self.placements[gid] = placement
+        self.moved += 1
 
     def collides(self, q: np.ndarray, check: frozenset, allowed: int, held: int, n_targets: int) -> bool:
         for c in CATEGORIES:
             v = self.views[c]
             if c in check and v is not None:
-                v.sync(self.placements, allowed, held, n_targets)
+                v.sync(self.placements, self.moved, allowed, held, n_targets)
                 if pin.computeCollisions(self.model, self.data, v.manager, q, True):
                     return True
         return False
@@ -234,7 +240,7 @@ class _Body:
             v = self.views[c]
             if c not in check or v is None:
                 continue
-            v.sync(self.placements, allowed, held, n_targets)
+            v.sync(self.placements, self.moved, allowed, held, n_targets)
             pin.computeCollisions(self.model, self.data, v.geom, v.data, q, False)
             names = [o.name for o in v.geom.geometryObjects]
             for k, res in enumerate(v.data.collisionResults):
@@ -421,7 +427,7 @@ class CollisionWorld:
             for w in np.unique(widths[out < 0]):
                 if w != opening:
                     self.set_opening(float(w))
-                    v.sync(self._free.placements, -1, -1, len(self.target_poses))
+                    v.sync(self._free.placements, self._free.moved, -1, -1, len(self.target_poses))
                     if pool is None:
                         pool = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._free.model, v.geom, 1)
                         requests = pool.getGeometryData(0).collisionRequests
