@@ -17,8 +17,9 @@ validation, every category strict): the gripper alone at the grasp (with its app
 corridor against the static cell; screened in batches, as are the voxels), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
 `motion.relaxed` categories not checked): the straight approach, closing, the straight lift
-until the part clears the rim, a free motion to the place pose carrying the part, and the
-free motion from the start to the pre-grasp (cheapest and likeliest to fail first); every
+until the part clears the rim, a free motion to the place pose carrying the part (played blended with the lift,
+the carry, where that is free too), and the free motion from the start to the pre-grasp (cheapest and likeliest
+to fail first); every
 motion re-validated densely and timed within the arm's limits as the cell plays it
 (runtime/timing.py). The first candidate that passes both wins; too many stage-2 attempts
 or too long a search ends the plan (the pick loop then re-acquires).

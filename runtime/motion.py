@@ -1,4 +1,5 @@
-"""Collision-free joint motions: OMPL RRTConnect in free space, straight TCP lines by IK.
+"""Collision-free joint motions: free ones (the straight joint path, else one via point over it, else OMPL
+RRTConnect's path), straight TCP lines by IK.
 
 A motion is what the cell's `Robot.execute` plays: joint waypoints joined by straight
 joint-space segments, blended at each waypoint (runtime/timing.py gives its timing), at a
