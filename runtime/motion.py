@@ -171,7 +171,8 @@ class MotionPlanner:
             return None
         if (direct := accept(np.stack([q_from, q_to]))) is not None:
             return direct
-        if (q_via := self.via(q_from, q_to)) is not None and (over := accept(np.stack([q_from, q_via, q_to]))) is not None:
+        q_via = self.via(q_from, q_to)
+        if q_via is not None and (over := accept(np.stack([q_from, q_via, q_to]))) is not None:
             return over
         for _ in range(int(self.cfg.planner_queries)):  # a path the planner's coarse checks passed may fail the dense ones
             path = self._rrt(q_from, q_to, check)
@@ -225,7 +226,10 @@ class MotionPlanner:
         q_from = np.asarray(q_from, dtype=np.float64)
         T_from = self.kin.fk(q_from, frame)
         p0, p1 = T_from[:3, 3].copy(), np.asarray(T_to, dtype=np.float64)[:3, 3]
-        q_end = self.kin.ik(_at(T_from, p1), q_from, frame, restarts=False) if q_to is None else np.asarray(q_to, dtype=np.float64)
+        if q_to is None:
+            q_end = self.kin.ik(_at(T_from, p1), q_from, frame, restarts=False)
+        else:
+            q_end = np.asarray(q_to, dtype=np.float64)
         if q_end is None:
             return None
         knots = self._subdivide(q_from, q_end, 0.0, 1.0, p0, p1, T_from, frame, tol, 0)

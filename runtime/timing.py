@@ -40,6 +40,12 @@ class Trajectory:
     def duration(self) -> float:
         return float(self.tau[-1] + self.b[-1] / 2) if len(self.T) else 0.0
 
+    @property
+    def V_rest(self) -> F64:
+        """(n + 2, dof) the segment velocities with rest before and after: each blend's in and out velocity."""
+        rest = np.zeros((1, self.W.shape[1]))
+        return np.vstack([rest, self.V, rest])
+
     def state(self, t: ArrayLike) -> tuple[F64, F64]:
         """Joint positions and velocities at times t (clipped to the motion)."""
         t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
@@ -49,7 +55,7 @@ class Trajectory:
         seg = np.clip(np.searchsorted(tau, t, side="right") - 1, 0, len(V) - 1)
         q = W[seg] + V[seg] * (t - tau[seg])[:, None]
         qd = V[seg].copy()
-        Vp = np.vstack([np.zeros((1, W.shape[1])), V, np.zeros((1, W.shape[1]))])  # rest before and after
+        Vp = self.V_rest
         for i in np.flatnonzero(b > 0):
             m = np.abs(t - tau[i]) <= b[i] / 2 + 1e-12  # rounding must not drop the end point
             if not m.any():
@@ -132,8 +138,7 @@ def path_times(tr: Trajectory, step: float) -> F64:
     # at most the chord between its end values: constant on a line, and on a blend (every joint's velocity linear
     # in t) a maximum of convex functions. S, the integral of that chord, bounds every joint's travel.
     n = len(tr.T)
-    Vp = np.vstack([np.zeros((1, tr.V.shape[1])), tr.V, np.zeros((1, tr.V.shape[1]))])  # rest before and after
-    speed = np.max(np.abs(Vp), axis=1)  # (n + 2,)
+    speed = np.max(np.abs(tr.V_rest), axis=1)  # (n + 2,)
     ta = np.empty(2 * n + 1)
     ta[0::2], ta[1::2] = tr.tau - tr.b / 2, tr.tau[:-1] + tr.b[:-1] / 2
     fa, fb = np.empty(2 * n + 1), np.empty(2 * n + 1)

@@ -97,8 +97,8 @@ class LoopConfig:
             out = cls(bool(c["masked"]), bool(c["recheck"]), None if c["minutes"] is None else float(c["minutes"]), float(c["grip_force"]),
                       Verification.from_recipe(c["verify"]), on_fault, int(c["faults"]["max_in_row"]),
                       int(c["stop"]["early_exits_in_row"]), float(c["window_minutes"]) * 60.0, float(c["start_tolerance"]),
-                      float(c["release_margin"]), bool(c["release_on_the_move"]), float(c["disturb_radius"]), float(c["faults"]["recover_speed"]),
-                      int(c["faults"]["recover_tries"]))
+                      float(c["release_margin"]), bool(c["release_on_the_move"]), float(c["disturb_radius"]),
+                      float(c["faults"]["recover_speed"]), int(c["faults"]["recover_tries"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(f"run recipe lacks or mistypes {e}; see recipes/run.yaml") from e
         if odd := {k: v for k, v in switches.items() if not isinstance(v, bool)}:
@@ -466,7 +466,8 @@ class PickLoop:
                 outcome, reason = "slip", f"the fingers closed to {trace[-1, 1] * 1e3:.2f} mm during the transport: the part fell"
         self.phase = "release"
         t = self.clock()
-        self.gripper.open(max(self.gripper.width(), plan.width) + self.cfg.release_margin, wait=not self.cfg.release_on_the_move)
+        wide = max(self.gripper.width(), plan.width) + self.cfg.release_margin
+        self.gripper.open(wide, wait=not self.cfg.release_on_the_move)
         rec["phases"]["release"] = [t, self.clock()]
         self.move(pick.to_view if "to_place" in rec["phases"] else pick.retreat, rec)
         self.here = pick.view
@@ -493,8 +494,8 @@ class PickLoop:
             "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels", *STEP_TIMES,
-                                    "instances", "poses", "from_prior") if k in info},
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
+                                    "instances", "poses", "from_prior", *STEP_TIMES) if k in info},
         }
         self.iteration += 1
         self.early_in_row += 1

@@ -126,15 +126,23 @@ def test_stage2_passes_through_voxels_but_not_through_the_bin_wall(cell):
     assert mp.checked("test", wall, strict) is None
 
 
+def out_over_the_wall(cell, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Joints in the bin and beyond its +x end wall, the TCP pointing down `z` above the floor at both: the straight
+    joint path between them goes through the wall (the static cell alone in the scene)."""
+    cell.world.set_scene(cell.static)
+    down = np.diag([1.0, -1.0, -1.0])
+    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, z)), cell.home)
+    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, z)), q0)
+    assert cell.planner.motion.checked("test", np.stack([q0, q1]), cell.planner.strict) is None  # through the wall
+    return q0, q1
+
+
 def test_a_path_the_dense_check_refuses_is_planned_again(cell, monkeypatch):
     """Out of the bin over its +x end wall (the direct joint path goes through it): a first RRTConnect path through the
     wall, which the dense re-check refuses, is followed by another query; with one query per motion there is none."""
     P, mp = cell.planner, cell.planner.motion
-    cell.world.set_scene(cell.static)
+    q0, q1 = out_over_the_wall(cell, 0.12)
     down = np.diag([1.0, -1.0, -1.0])
-    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, 0.12)), cell.home)
-    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, 0.12)), q0)
-    assert mp.checked("test", np.stack([q0, q1]), P.strict) is None  # through the wall
     up = [cell.kin.ik(cell.T_world_bin @ transform(down, (x, 0.0, 0.35)), q0) for x in (0.15, 0.45)]
     over = np.stack([q0, *up, q1])  # up, across above the wall, down: free (OMPL's sampling left out of the test)
     assert mp.checked("test", over, P.strict) is not None
@@ -155,14 +163,10 @@ def test_a_path_the_dense_check_refuses_is_planned_again(cell, monkeypatch):
 
 
 def test_a_motion_whose_straight_path_hits_the_wall_goes_over_it_before_any_rrt(cell, monkeypatch):
-    """Out of the bin over its +x end wall, the TCP 1 cm below the rim: the via point (halfway, raised by via_rise) is tried before RRTConnect;
-    its path is free and blended, and without it the motion is RRTConnect's."""
+    """Out of the bin over its +x end wall, the TCP 1 cm below the rim: the via point (halfway, raised by via_rise)
+    is tried before RRTConnect; its path is free and blended, and without it the motion is RRTConnect's."""
     P, mp = cell.planner, cell.planner.motion
-    cell.world.set_scene(cell.static)
-    down = np.diag([1.0, -1.0, -1.0])
-    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.15, 0.0, 0.198)), cell.home)
-    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.45, 0.0, 0.198)), q0)
-    assert mp.checked("test", np.stack([q0, q1]), P.strict) is None  # through the wall
+    q0, q1 = out_over_the_wall(cell, 0.198)
     calls = []
     real = type(mp)._rrt
     monkeypatch.setattr(type(mp), "_rrt", lambda self, a, b, check: calls.append(1) or real(self, a, b, check))

@@ -59,7 +59,8 @@ def test_path_points_are_no_further_apart_than_the_step():
     np.testing.assert_allclose(P[[0, -1]], W[[0, -1]], atol=1e-9)
     rng = np.random.default_rng(3)
     for _ in range(50):  # any path, any speed
-        tr = timing.trajectory(rng.normal(size=(int(rng.integers(2, 7)), 6)) * rng.uniform(0.01, 1.0), V, A, rng.uniform(0.2, 1.0))
+        W = rng.normal(size=(int(rng.integers(2, 7)), 6)) * rng.uniform(0.01, 1.0)
+        tr = timing.trajectory(W, V, A, rng.uniform(0.2, 1.0))
         t = timing.path_times(tr, 0.01)
         assert np.all(np.diff(t) >= 0) and t[0] == 0.0 and t[-1] == tr.duration
         assert np.abs(np.diff(tr.state(t)[0], axis=0)).max() <= 0.01
