@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError, InputError
@@ -100,15 +101,10 @@ def voxel_subsample(points: F64, size: float, normals: F64 | None = None) -> NDA
 
 def _exp(xi: F64) -> F64:
     """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v]."""
-    w = xi[:, :3]
-    ang = np.linalg.norm(w, axis=1)
-    k = w / np.maximum(ang, 1e-12)[:, None]
-    K = np.zeros((len(xi), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    T = np.tile(np.eye(4), (len(xi), 1, 1))
-    T[:, :3, :3] += np.sin(ang)[:, None, None] * K + (1 - np.cos(ang))[:, None, None] * (K @ K)
+    T = np.zeros((len(xi), 4, 4))
+    T[:, :3, :3] = Rotation.from_rotvec(xi[:, :3]).as_matrix()
     T[:, :3, 3] = xi[:, 3:]
+    T[:, 3, 3] = 1.0
     return T
 
 
@@ -182,13 +178,18 @@ class NearestGrid:
         self.shape = np.ceil((hi - lo) / self.res).astype(int) + 1
         g = np.stack(np.meshgrid(*[np.arange(n) for n in self.shape], indexing="ij"), -1).reshape(-1, 3)
         _, idx = cKDTree(points).query(lo + (g + 0.5) * self.res)
-        self.index = idx.astype(np.int32).reshape(self.shape)
+        self.index = idx.astype(np.int32)  # flat, C order
         self.points = points
+        self._top = (self.shape - 1).astype(np.float64)
+        self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], np.float64)
 
     def lookup(self, x: F64) -> NDArray[np.int32]:
-        """Index of the nearest sample of points x (..., 3); beyond the grid, of its border cell."""
-        c = np.clip(((x - self.lo) / self.res).astype(np.int64), 0, self.shape - 1)
-        return self.index[c[..., 0], c[..., 1], c[..., 2]]
+        """Index of the nearest sample of points x (..., 3); beyond the grid, of its border cell. (In floats: the
+        cell numbers are exact integers there, and the ICP calls this every iteration.)"""
+        c = (x - self.lo) / self.res
+        np.maximum(c, 0.0, out=c)
+        np.minimum(c, self._top, out=c)
+        return np.take(self.index, (np.floor(c, out=c) @ self._strides).astype(np.intp))
 
 
 def principal_turns(model: PartModel) -> F64:
@@ -207,7 +208,7 @@ class GeometricPoseEstimator:
         self.model, self.cfg, self.seed = model, cfg, seed
         self.ppf = PPFModel(model, cfg.ppf, seed)
         pts, nrm = model.surface_samples(int(cfg.icp.model_points), seed + 1)
-        self.icp_points, self.icp_normals = pts, nrm
+        self.icp_samples = np.concatenate([pts, nrm], axis=1)  # (M, 6): point and normal, one gather in the ICP
         self.grid = NearestGrid(pts, int(cfg.grid_cells), cfg.icp.max_distance * model.diameter)
         self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
         try:
@@ -236,8 +237,8 @@ class GeometricPoseEstimator:
         return P[np.linalg.norm(P - ctr, axis=1) < self.model.diameter]
 
     # -- coarse hypotheses ---------------------------------------------------------------
-    def vote(self, P: F64) -> tuple[list[F64], NDArray[np.float64]]:
-        """Coarse poses T_cam_obj (with their vote mass) from point-pair-feature voting."""
+    def vote(self, P: F64) -> tuple[F64, NDArray[np.float64]]:
+        """Coarse poses T_cam_obj (M, 4, 4), with their vote mass, from point-pair-feature voting."""
         ppf, c = self.ppf, self.cfg.ppf
         rng = np.random.default_rng(self.seed)
         S = P[voxel_subsample(P, ppf.d_step)]
@@ -257,7 +258,7 @@ class GeometricPoseEstimator:
         cnt = np.minimum(span, int(c.max_matches))
         total = int(cnt.sum())
         if total == 0:
-            return [], np.zeros(0)
+            return np.zeros((0, 4, 4)), np.zeros(0)
         pair = np.repeat(np.arange(len(keys)), cnt)
         k = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         entry = lo[pair] + (k * span[pair]) // cnt[pair]
@@ -270,19 +271,20 @@ class GeometricPoseEstimator:
         acc = acc.reshape(len(refs), m * ppf.n_angle)
         n_peaks = int(c.peaks_per_ref)
         top = np.argpartition(-acc, n_peaks - 1, axis=1)[:, :n_peaks]
-        poses, votes = [], []
-        for r_local, row in enumerate(top):
-            r = refs[r_local]
-            T_sg = transform(Rs[r], -Rs[r] @ S[r])
-            for flat in row:
-                mi, ab = divmod(int(flat), ppf.n_angle)
-                a = (ab + 0.5) * ppf.a_step - np.pi
-                T_mg = transform(ppf.R_to_x[mi], -ppf.R_to_x[mi] @ ppf.points[mi])
-                poses.append(inverse(T_sg) @ transform(axis_angle([1, 0, 0], a)) @ T_mg)
-                votes.append(acc[r_local, flat])
-        return poses, np.asarray(votes)
+        # Each peak (reference r, model point mi, angle a): the scene's r taken to the origin with its normal on +x,
+        # turned by a about x, is the model's mi taken there the same way: R = Rs[r]^T Rx(a) R_to_x[mi].
+        r = np.repeat(refs, n_peaks)
+        mi, ab = np.divmod(top.ravel(), ppf.n_angle)
+        a = (ab + 0.5) * ppf.a_step - np.pi
+        Rx = np.zeros((len(a), 3, 3))
+        Rx[:, 0, 0] = 1.0
+        Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+        poses = np.tile(np.eye(4), (len(a), 1, 1))
+        poses[:, :3, :3] = Rs[r].transpose(0, 2, 1) @ Rx @ ppf.R_to_x[mi]
+        poses[:, :3, 3] = S[r] - np.einsum("nij,nj->ni", poses[:, :3, :3], ppf.points[mi])
+        return poses, acc[np.repeat(np.arange(len(refs)), n_peaks), top.ravel()]
 
-    def cluster(self, poses: list[F64], votes: NDArray, n: int) -> list[F64]:
+    def cluster(self, poses: F64, votes: NDArray, n: int) -> list[F64]:
         """The best n poses (by votes), distinct modulo the symmetry group."""
         cfg, model = self.cfg, self.model
         order = np.argsort(-votes)
@@ -324,24 +326,26 @@ class GeometricPoseEstimator:
         T_oc = inverse(np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4))
         max_d = c.max_distance * self.model.diameter
         H, N = len(T_oc), len(P)
-        rows = np.arange(H)
+        rows, diag = np.arange(H), np.arange(6)
+        J = np.empty((H, N, 6))  # rows [x x n, n]
         for _ in range(iterations):
             X = P @ T_oc[:, :3, :3].transpose(0, 2, 1) + T_oc[:, None, :3, 3]
-            idx = self.grid.lookup(X)
-            q, n = self.icp_points[idx], self.icp_normals[idx]
-            r = X - q
-            d = np.sqrt(np.einsum("hni,hni->hn", r, r))
-            ok = (d < max_d) & (np.einsum("hni,hni->hn", n, T_oc[:, None, :3, 3] - X) > 0)
+            qn = np.take(self.icp_samples, self.grid.lookup(X), axis=0)
+            n = qn[..., 3:]
+            r = X - qn[..., :3]
+            d2 = np.einsum("hni,hni->hn", r, r)
+            ok = (d2 < max_d * max_d) & (np.einsum("hni,hni->hn", n, T_oc[:, None, :3, 3] - X) > 0)
             count = ok.sum(axis=1)
-            k = np.clip((c.trim * count).astype(int), 1, N) - 1
-            thr = np.sort(np.where(ok, d, np.inf), axis=1)[rows, k]
-            w = (ok & (d <= thr[:, None]) & (count[:, None] >= 6)).astype(np.float64)
-            J = np.concatenate([_cross(X, n), n], axis=2)  # (H, N, 6)
-            r_pl = np.einsum("hni,hni->hn", r, n)
-            A = (J * w[..., None]).transpose(0, 2, 1) @ J
-            b = np.einsum("hn,hni,hn->hi", w, J, r_pl)
-            A[:, np.arange(6), np.arange(6)] *= 1.0 + c.damping
-            A[:, np.arange(6), np.arange(6)] += 1e-12
+            k = np.minimum(np.maximum((c.trim * count).astype(int), 1), N) - 1
+            thr = np.sort(np.where(ok, d2, np.inf), axis=1)[rows, k]
+            w = (ok & (d2 <= thr[:, None]) & (count[:, None] >= 6)).astype(np.float64)
+            J[..., :3] = _cross(X, n)
+            J[..., 3:] = n
+            Jw = J * w[..., None]
+            A = Jw.transpose(0, 2, 1) @ J
+            b = (Jw.transpose(0, 2, 1) @ np.einsum("hni,hni->hn", r, n)[..., None])[..., 0]
+            A[:, diag, diag] *= 1.0 + c.damping
+            A[:, diag, diag] += 1e-12
             xi = np.linalg.solve(A, -b[..., None])[..., 0]
             T_oc = _exp(xi) @ T_oc
             if np.abs(xi).max() < c.converged:
@@ -349,23 +353,24 @@ class GeometricPoseEstimator:
         T = inverse(T_oc)
         return T[0] if single else T
 
-    def score(self, T_cam_obj: F64, depth: NDArray[np.float32], K: F64, mask: Mask, box: tuple[int, int, int, int]) -> dict[str, float]:
-        """Depth consistency of a pose: `fit`, `front` and `score` = fit - front_weight * front."""
+    def scores(self, T_cam_obj: F64, depth: NDArray[np.float32], K: F64, mask: Mask,
+               box: tuple[int, int, int, int]) -> list[dict[str, float]]:
+        """Depth consistency of poses (H, 4, 4): `fit`, `front` and `score` = fit - front_weight * front, each."""
         s = self.cfg.score
         u0, v0, u1, v1 = box
         stride = max(int(s.stride), int(np.ceil(np.sqrt((u1 - u0) * (v1 - v0) / s.max_rays))))
         vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
         uu, vv = uu.ravel(), vv.ravel()
-        z_m, _, _ = self.model.raycaster.cast([T_cam_obj], K, np.stack([uu, vv], axis=1))
+        z_m = self.model.raycaster.depths(T_cam_obj, K, np.stack([uu, vv], axis=1))  # (H, n)
         z_o = depth[vv, uu]
         inside = mask[vv, uu]
         seen = z_o > 0
-        hit = z_m > 0
-        agree = hit & seen & (np.abs(z_m - z_o) < s.tolerance)
+        hit = (z_m > 0) & seen
+        agree = hit & (np.abs(z_m - z_o) < s.tolerance)
         n_mask = max(int((inside & seen).sum()), 1)
-        fit = float((agree & inside).sum() / n_mask)
-        front = float((hit & seen & (z_m < z_o - s.tolerance)).sum() / max(int((hit & seen).sum()), 1))
-        return {"fit": fit, "front": front, "score": fit - s.front_weight * front}
+        fit = (agree & inside).sum(axis=1) / n_mask
+        front = (hit & (z_m < z_o - s.tolerance)).sum(axis=1) / np.maximum(hit.sum(axis=1), 1)
+        return [{"fit": float(f), "front": float(b), "score": float(f - s.front_weight * b)} for f, b in zip(fit, front)]
 
     def box(self, mask: Mask) -> tuple[int, int, int, int]:
         """The mask's pixel box grown by score.margin_px (u0, v0, u1, v1), what a pose is scored over."""
@@ -378,9 +383,9 @@ class GeometricPoseEstimator:
         """The best-scoring prior refined by the final ICP, if it scores at least prior_min_score."""
         if priors is None or not len(priors):
             return None
-        best = priors[int(np.argmax([self.score(T, depth, K, mask, box)["score"] for T in priors]))]
+        best = priors[int(np.argmax([s["score"] for s in self.scores(priors, depth, K, mask, box)]))]
         T = self.icp(P, best, int(self.cfg.icp.iterations))
-        s = self.score(T, depth, K, mask, box)
+        s = self.scores(T, depth, K, mask, box)[0]
         return (T, s) if s["score"] >= self.prior_min_score else None
 
     def estimate_one(self, depth: NDArray[np.float32], K: F64, mask: Mask, instance: int,
@@ -401,21 +406,21 @@ class GeometricPoseEstimator:
         n_c = int(cfg.icp.coarse_points)
         P_coarse = P_fine if len(P_fine) <= n_c else P_fine[rng.choice(len(P_fine), n_c, replace=False)]
         poses, votes = self.vote(P)
-        if not poses:
+        if not len(poses):
             return None
         hyps = self.cluster(poses, votes, int(cfg.hypotheses))
         refined = list(self.icp(P_coarse, np.stack(hyps), int(cfg.icp.coarse_iterations)))
-        scores = [self.score(T, depth, K, mask, box) for T in refined]
+        scores = self.scores(np.stack(refined), depth, K, mask, box)
         best = int(np.argmax([s["score"] for s in scores]))
         if self.turns is not None and scores[best]["score"] < float(cfg.turns.below):
             # the best fit turned a quarter / half turn about the part's principal axes: the
             # confusions depth noise leaves open (a plate's sides, a bracket's flip)
             turned = list(self.icp(P_coarse, refined[best] @ self.turns, int(cfg.icp.coarse_iterations)))
             refined += turned
-            scores += [self.score(T, depth, K, mask, box) for T in turned]
+            scores += self.scores(np.stack(turned), depth, K, mask, box)
             best = int(np.argmax([s["score"] for s in scores]))
         T = self.icp(P_fine, refined[best], int(cfg.icp.iterations))
-        s = self.score(T, depth, K, mask, box)
+        s = self.scores(T, depth, K, mask, box)[0]
         if s["score"] < scores[best]["score"]:  # the long ICP may only keep or improve the pose
             T, s = refined[best], scores[best]
         info = {**s, "points": len(P), "hypotheses": len(hyps), "prior": False, "seconds": time.perf_counter() - t0}

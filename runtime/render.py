@@ -93,6 +93,18 @@ class Raycaster:
         return depth, index, nrm
 
 
+    def depths(self, T_cam_objs: ArrayLike, K: ArrayLike, uv: ArrayLike) -> NDArray[np.float32]:
+        """(H, N) depth (0 = miss) of the first mesh placed at each of H poses T_cam_obj, along the rays of pixels
+        uv (N, 2): one cast for all of them (a pose hypothesis's score costs ~45 us of embree, ~90 of call overhead)."""
+        T_obj_cam = inverse(np.asarray(T_cam_objs, dtype=np.float64).reshape(-1, 4, 4))
+        d_cam = pixel_rays(K, uv)
+        H, n = len(T_obj_cam), len(d_cam)
+        o = np.repeat(T_obj_cam[:, :3, 3], n, axis=0).astype(np.float32)
+        d = (d_cam @ T_obj_cam[:, :3, :3].transpose(0, 2, 1)).reshape(H * n, 3).astype(np.float32)  # z_cam = 1 scaling
+        t = self._scenes[0].run(o, d, query="DISTANCE").reshape(H, n)
+        return np.where(t < 1e30, t, 0.0).astype(np.float32)  # embree leaves a miss at its initial 1e37
+
+
 class SceneCaster:
     """Many meshes placed once in a common frame, in one BVH: a view costs one cast.
 

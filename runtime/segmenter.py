@@ -98,6 +98,10 @@ class MaskRCNNSegmenter:
 
     def __init__(self, model, cfg: dict[str, Any], score_threshold: float, device: str) -> None:
         self.model, self.cfg, self.score_threshold, self.device = model, cfg, score_threshold, device
+        # Detections below the threshold are dropped before the mask head, not after it: the training's
+        # score_floor (0.05, for the AP) sends ~150 boxes a view through the mask head and the pasting, ~60 pass.
+        # The same detections come out: only a higher-scoring box suppresses one in the NMS.
+        model.roi_heads.score_thresh = max(float(model.roi_heads.score_thresh), float(score_threshold))
 
     @classmethod
     def from_files(cls, weights: Path, config: dict[str, Any], score_threshold: float | None = None,

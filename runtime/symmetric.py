@@ -76,9 +76,20 @@ def align(T: ArrayLike, T_ref: ArrayLike, group: SymmetryGroup) -> tuple[F64, F6
 
 
 def rotation_distance(T: ArrayLike, T_ref: ArrayLike, group: SymmetryGroup) -> F64:
-    """Geodesic angle (rad) between T's nearest alias and T_ref; T may be (N, 4, 4)."""
-    aligned, _ = align(T, T_ref, group)
-    return rotation_angle(aligned, np.asarray(T_ref)[:3, :3])
+    """Geodesic angle (rad) between T's nearest alias and T_ref; T may be (N, 4, 4).
+
+    About one continuous axis a, the nearest alias is what `align` finds, in closed form: the aliases
+    R Rc(phi) D are R D Rc'(phi) about D^T a, whose nearest to R_ref is as far from it as R a lies from
+    R_ref D^T a. No alias is built: the pose estimator's clustering asks this thousands of times a view.
+    """
+    if len(group.continuous) != 1:
+        aligned, _ = align(T, T_ref, group)
+        return rotation_angle(aligned, np.asarray(T_ref)[:3, :3])
+    a = np.asarray(group.continuous[0].axis, dtype=np.float64)
+    b = np.stack([a, *(np.asarray(D)[:3, :3].T @ a for D in group.discrete)])  # D^T a per element
+    Ra = np.asarray(T, dtype=np.float64)[..., :3, :3] @ a  # (..., 3)
+    cos = (Ra @ (np.asarray(T_ref, dtype=np.float64)[:3, :3] @ b.T)).max(axis=-1)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def centre(T: ArrayLike, centroid: ArrayLike) -> F64:

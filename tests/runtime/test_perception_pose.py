@@ -8,9 +8,10 @@ import synthetic_bin as sb
 
 from pickalo.runtime.depth import DepthInput, make_depth_estimator
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import inverse, rotation_about
+from pickalo.runtime.geometry import inverse, random_rotation, rotation_about, rotation_angle, transform
 from pickalo.runtime.pose import make_pose_estimator
-from pickalo.runtime.symmetric import pose_error
+from pickalo.runtime.symmetric import align, pose_error, rotation_distance
+from pickalo.runtime.symmetry import ContinuousAxis, SymmetryGroup
 
 
 def bin_errors(name: str, seed: int, depth: str = "raw") -> tuple[np.ndarray, int, int]:
@@ -57,6 +58,37 @@ def test_symmetric_error_ignores_aliases():
     b = sb.sample_model("part_b")
     re, te = pose_error(T @ rotation_about([0, 0, 1], 1.234), T, b.symmetry, b.centroid)
     assert re < 1e-6 and te < 1e-6
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_rotation_distance_about_an_axis_is_the_aligned_aliases_distance(flip):
+    """The closed form (the angle between the rotated axes, over the discrete elements) against `align`'s nearest alias."""
+    a = np.array([0.3, -0.2, 0.93]) / np.linalg.norm([0.3, -0.2, 0.93])
+    o = np.array([0.01, 0.02, 0.03])
+    disc = (rotation_about(np.cross(a, [1, 0, 0]) / np.linalg.norm(np.cross(a, [1, 0, 0])), np.pi, o),) if flip else ()
+    group = SymmetryGroup(discrete=disc, continuous=(ContinuousAxis(tuple(a), tuple(o)),))
+    rng = np.random.default_rng(3)
+    T = np.stack([transform(random_rotation(rng), rng.normal(size=3)) for _ in range(200)])
+    ref = transform(random_rotation(rng), rng.normal(size=3))
+    aligned, _ = align(T, ref, group)
+    assert rotation_distance(T, ref, group) == pytest.approx(rotation_angle(aligned, ref), abs=1e-9)
+    alias = ref @ rotation_about(a, 1.1, o) @ (disc[0] if flip else np.eye(4))
+    assert rotation_distance(alias, ref, group) == pytest.approx(0, abs=1e-7)
+
+
+def test_one_cast_at_many_poses_gives_each_pose_its_own_depths():
+    """Raycaster.depths (all hypotheses of a mask in one cast) against a cast per pose."""
+    model = sb.sample_model("part_b")
+    rng = np.random.default_rng(4)
+    poses = np.stack([inverse(sb.look_at(rng.normal(scale=0.03, size=3) + [0, 0, 0.4], [0.0, 0.0, 0.0]))
+                      @ transform(random_rotation(rng)) for _ in range(5)])  # T_cam_obj
+    vv, uu = np.mgrid[150:330:3, 230:410:3]
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    many = model.raycaster.depths(poses, sb.K_RGB, uv)
+    for T, z in zip(poses, many):
+        one = model.raycaster.cast([T], sb.K_RGB, uv)[0]
+        assert (one > 0).sum() > 50 and np.array_equal(one > 0, z > 0)
+        assert np.abs(one - z).max() < 1e-6
 
 
 def test_too_few_points_give_no_estimate_and_bad_masks_are_refused():
