@@ -377,6 +377,8 @@ class GraspPlanner:
             self.world.set_opening(self.opening(m))
             T = self.grasp_pose(targets, p, m)
             stats.blockers.update(c for c in CATEGORIES if self.world.gripper_collides(T, (c,)))
+            # which piece of the gripper (its corridor included) meets which part of the cell
+            stats.blockers.update({f"static: {a} vs {b}" for a, b in self.world.gripper_contacts(T, ("static",))})
             stats.blockers["sampled"] += 1
         self.world.allow(None)
 

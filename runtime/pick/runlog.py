@@ -204,7 +204,8 @@ def plan_failures(records: Sequence[dict[str, Any]]) -> dict[str, int]:
 
 def blockers(records: Sequence[dict[str, Any]]) -> dict[str, float]:
     """Over the early exits where every candidate collided: the fraction of the sampled candidates each
-    collision category blocks (one candidate may be blocked by several)."""
+    collision category blocks (one candidate may be blocked by several), and each pair of a gripper piece and a
+    part of the cell that meet in the static ones ("static: body vs bin_wall_x-")."""
     total = Counter()
     for r in records:
         if r["kind"] == "early_exit":

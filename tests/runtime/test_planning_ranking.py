@@ -183,6 +183,8 @@ def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     # Why: the diagnosis samples the tried candidates; the walls (static) block each, no voxel exists here.
     n = planning.grasp.diagnose
     assert stats.blockers["sampled"] == n and stats.blockers["static"] == n and stats.blockers["voxels"] == 0
+    pairs = {k.removeprefix("static: "): v for k, v in stats.blockers.items() if k.startswith("static: ")}
+    assert sum(v for k, v in pairs.items() if k.split(" vs ")[1].startswith("bin_wall_x")) >= n, pairs  # where: the end walls
     everything = make_cell(OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0}}))
     plan, stats = everything.planner.plan(scene, everything.home)
     assert plan is not None and plan.target == 5 and not stats.blockers  # a plan: nothing to diagnose
