@@ -77,6 +77,28 @@ class Scene:
             s.add_geometry(vox, node_name="voxels")
         return s
 
+    def save(self, path: Path, **extra: F64) -> None:
+        """The scene as one .npz (targets, voxels; the static cell comes from the cell recipe), with `extra` arrays
+        (the planner's start joints, the camera pose): what a plan is made from, to plan it again offline."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, target_ids=np.array([t.id for t in self.targets], dtype=np.int64),
+                                target_poses=np.array([t.T_world_obj for t in self.targets], dtype=np.float64).reshape(-1, 4, 4),
+                                confidence=np.array([t.confidence for t in self.targets], dtype=np.float64),
+                                voxels=np.asarray(self.voxels, dtype=np.float64).reshape(-1, 3), voxel_size=self.voxel_size, **extra)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path, static: Sequence[StaticBox]) -> tuple[Scene, dict[str, np.ndarray]]:
+        """A scene `save` wrote, in the static cell given, and its extra arrays."""
+        with np.load(Path(path)) as z:
+            d = {k: z[k] for k in z.files}
+        targets = [Target(int(i), T, float(c)) for i, T, c in zip(d.pop("target_ids"), d.pop("target_poses"), d.pop("confidence"))]
+        voxels, size = d.pop("voxels"), float(d.pop("voxel_size"))
+        return cls(targets, list(static), voxels, size, coal.makeOctree(voxels, size) if len(voxels) else None), d
+
     def export_glb(self, path: Path, model: PartModel) -> None:
         """Write the scene as one GLB (atomic: temp file, then rename)."""
         path = Path(path)

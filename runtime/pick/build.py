@@ -122,6 +122,15 @@ def compute_timer(clock: str) -> Callable[[], float]:
     raise ConfigError(f"compute_clock={clock!r}: wall or thread")
 
 
+def save_scenes(cfg: Any) -> bool:
+    """The run recipe's save_scenes switch (the early exits' scenes under DIR/scenes/), checked."""
+    if not isinstance(cfg.save_scenes, bool):
+        raise ConfigError(f"run recipe: save_scenes is true or false, got {cfg.save_scenes!r}")
+    if cfg.save_scenes and cfg.out is None:
+        raise ConfigError("save_scenes=true needs out=DIR: the scenes go to DIR/scenes/")
+    return cfg.save_scenes
+
+
 def build(cfg: Any) -> Run:
     if cfg.segmenter not in SEGMENTERS:
         raise ConfigError(f"segmenter={cfg.segmenter!r}: one of {', '.join(SEGMENTERS)}")
@@ -130,6 +139,7 @@ def build(cfg: Any) -> Run:
     if not 0 < float(cfg.oracle_min_overlap) <= 1:
         raise ConfigError(f"oracle_min_overlap={cfg.oracle_min_overlap}: a fraction of a mask, in (0, 1]")
     timer = compute_timer(cfg.compute_clock)
+    scenes = Path(cfg.out) / "scenes" if save_scenes(cfg) else None
     bundle = bundle_for(cfg.bundle, cfg.segmenter)
     if cfg.cell.name != "sim":
         raise ConfigError(f"cell={cfg.cell.name!r}: only the simulated cell (cell=sim) exists so far; "
@@ -169,4 +179,4 @@ def build(cfg: Any) -> Run:
     except BaseException:
         sim.close()
         raise
-    return Run(camera, robot, gripper, views, PickPipeline(perception, planner), bundle, sim, timer, model)
+    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes), bundle, sim, timer, model)

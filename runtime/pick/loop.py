@@ -495,7 +495,7 @@ class PickLoop:
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
-                                    "instances", "poses", "from_prior", *STEP_TIMES) if k in info},
+                                    "instances", "poses", "from_prior", *STEP_TIMES, "scene") if k in info},
         }
         self.iteration += 1
         self.early_in_row += 1

@@ -20,6 +20,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -201,10 +202,12 @@ class Perception:
 
 
 class PickPipeline:
-    """The worker's step: perceive the job's frame, plan the pick from the job's start."""
+    """The worker's step: perceive the job's frame, plan the pick from the job's start. With `scenes` (a directory),
+    a frame that gives no pick leaves its scene there (Scene.save, with the start joints and the camera pose), to be
+    planned again offline: what blocked an early exit."""
 
-    def __init__(self, perception: Perception, planner: GraspPlanner) -> None:
-        self.perception, self.planner = perception, planner
+    def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None) -> None:
+        self.perception, self.planner, self.scenes = perception, planner, scenes
 
     def move(self, q_from: F64, view: Viewpoint) -> Motion | None:
         return self.planner.move("to_view", q_from, view.q)
@@ -251,4 +254,7 @@ class PickPipeline:
             return StepResult(None, None, info)
         if (pick := self.plan(scene, job, info)) is not None:
             return StepResult(pick, None, info)
+        if self.scenes is not None:
+            info["scene"] = f"{self.scenes.name}/job_{job.seq:05d}.npz"
+            scene.save(self.scenes.parent / info["scene"], q_start=job.q_start, T_world_cam=job.view.T_world_cam)
         return StepResult(None, self.move(job.q_start, job.next_view), info)

@@ -15,7 +15,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate
   tried collided, `blockers` says how many of a sample of them each collision category
-  (static, targets, voxels) blocks;
+  (static, targets, voxels) blocks, and which gripper piece meets which part of the cell
+  (`static: body vs bin_wall_y-`);
 - `fault`: a camera fault, a collision, a planning timeout, a worker failure, an
   interruption; with the action taken (`continue` or `stop`);
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the

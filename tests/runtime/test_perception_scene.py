@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.geometry import apply, transform
 from pickalo.runtime.render import SceneCaster, image_pixels, pixel_rays
-from pickalo.runtime.scene import SceneBuilder, Target
+from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
 
 
 @pytest.fixture(scope="module")
@@ -175,3 +175,15 @@ def test_an_out_of_range_scene_setting_is_refused(world, key, value):
 
     with pytest.raises(ConfigError, match=f"scene.{key}"):
         SceneBuilder(world[0], OmegaConf.merge(sb.perception_cfg().scene, {key: value}))
+
+
+def test_a_saved_scene_loads_as_it_was(tmp_path):
+    static = [StaticBox("floor", (1.0, 1.0, 0.01), transform(t=(0, 0, -0.005)))]
+    targets = [Target(7, transform(t=(0.1, 0.0, 0.02)), 0.8), Target(9, transform(t=(-0.1, 0.05, 0.03)), 1.0)]
+    voxels = np.array([[0.0, 0.0, 0.01], [0.005, 0.0, 0.01]])
+    Scene(targets, static, voxels, 0.005).save(tmp_path / "s.npz", q_start=np.arange(6.0))
+    scene, extra = Scene.load(tmp_path / "s.npz", static)
+    assert [t.id for t in scene.targets] == [7, 9] and [t.confidence for t in scene.targets] == [0.8, 1.0]
+    assert all(np.array_equal(a.T_world_obj, b.T_world_obj) for a, b in zip(scene.targets, targets))
+    assert np.array_equal(scene.voxels, voxels) and scene.voxel_size == 0.005 and scene.octree is not None
+    assert np.array_equal(extra["q_start"], np.arange(6.0)) and scene.static == static

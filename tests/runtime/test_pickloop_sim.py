@@ -14,12 +14,15 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.config import compose
+from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import transform
 from pickalo.runtime.pick.build import build
 from pickalo.runtime.pick.loop import LoopConfig, PickLoop, Stop
 from pickalo.runtime.pick.runlog import RunLog, read_runlog
 from pickalo.runtime.pick.worker import Job
+from pickalo.runtime.scene import Scene
 from pickalo.runtime.viewpoints import Viewpoint
 
 pytestmark = pytest.mark.slow
@@ -75,7 +78,15 @@ def held_part(run):
 
 
 def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
-    s, rec, removed, left = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0"))
+    s, rec, removed, left = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0", "save_scenes=true"))
+    # Each early exit left its scene (the first frame's, at least: no track is confirmed in one view), as it was planned.
+    exits = [r for r in rec if r["kind"] == "early_exit"]
+    assert exits and all("scene" in r for r in exits)
+    static = cell_geometry(recipe(bundle_b, cache, tmp_path / "run").cell)[0]
+    for r in exits:
+        scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
+        assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
+        assert extra["q_start"].shape == (6,) and extra["T_world_cam"].shape == (4, 4)
     att = [r for r in rec if r["kind"] == "attempt"]
     # Parts really leave the bin. Not every reported pick need arrive: a part dropped on the
     # way to the tray passes the paper's encoder checks (they watch the close and the lift).
@@ -98,6 +109,13 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert all((r["truth"]["landed"] is None) != r["truth"]["left_bin"] for r in att)
     assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it ...
     assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
+
+
+def test_save_scenes_is_a_switch_that_needs_a_run_directory(bundle_b, cache, tmp_path):
+    with pytest.raises(ConfigError, match="save_scenes is true or false"):
+        build(recipe(bundle_b, cache, tmp_path / "run", "save_scenes=maybe"))
+    with pytest.raises(ConfigError, match="needs out=DIR"):
+        build(compose("run", [f"bundle={bundle_b.root}", "segmenter=oracle", "save_scenes=true"]))
 
 
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
