@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, axis_angle, inverse, rotation_about, transform
+from pickalo.runtime.geometry import F64, inverse, rotation_about
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.symmetric import centre, rotation_distance
