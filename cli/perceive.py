@@ -70,7 +70,7 @@ def visible_fraction(model: PartModel, poses: dict[int, F64], mask: np.ndarray, 
         u0, v0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
         u1, v1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, (w, h))
         vv, uu = np.mgrid[v0:v1, u0:u1]
-        d, _, _ = model.raycaster.cast([T], K, np.stack([uu.ravel(), vv.ravel()], axis=1))
+        d = model.raycaster.depths(T, K, np.stack([uu.ravel(), vv.ravel()], axis=1))[0]
         out[pid] = vis / max(int((d > 0).sum()), 1)
     return out
 

@@ -214,7 +214,7 @@ class PoseBuffer:
         stride = max(1, int(np.ceil(np.sqrt((u1 - u0) * (v1 - v0) / cfg.free_space_rays))))
         vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
         uu, vv = uu.ravel(), vv.ravel()
-        z_m, _, _ = self.model.raycaster.cast([T], view.K, np.stack([uu, vv], axis=1))
+        z_m = self.model.raycaster.depths(T, view.K, np.stack([uu, vv], axis=1))[0]
         z_o = view.depth[vv, uu]
         expected = (z_m > 0) & (z_o > 0)
         if expected.sum() * stride * stride < cfg.min_expected_px:

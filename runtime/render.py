@@ -92,7 +92,6 @@ class Raycaster:
         depth[~np.isfinite(depth)] = 0.0
         return depth, index, nrm
 
-
     def depths(self, T_cam_objs: ArrayLike, K: ArrayLike, uv: ArrayLike) -> NDArray[np.float32]:
         """(H, N) depth (0 = miss) of the first mesh placed at each of H poses T_cam_obj, along the rays of pixels
         uv (N, 2): one cast for all of them (a pose hypothesis's score costs ~45 us of embree, ~90 of call overhead)."""

@@ -139,7 +139,7 @@ class Perception:
             u0, v0, u1, v1 = box
             vv, uu = np.mgrid[-(-v0 // stride) * stride:v1:stride, -(-u0 // stride) * stride:u1:stride]
             uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
-            shows = self.builder.model.raycaster.cast([T_cam_obj], K, uv)[0] > 0  # the part's silhouette
+            shows = self.builder.model.raycaster.depths(T_cam_obj, K, uv)[0] > 0  # the part's silhouette
             uv = uv[shows]
             own[uv[:, 1], uv[:, 0]] |= self.builder.explains(uv, depth[uv[:, 1], uv[:, 0]], K, T_world_cam, t.T_world_obj)
         return self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static,
@@ -255,6 +255,7 @@ class PickPipeline:
         if (pick := self.plan(scene, job, info)) is not None:
             return StepResult(pick, None, info)
         if self.scenes is not None:
-            info["scene"] = f"{self.scenes.name}/job_{job.seq:05d}.npz"
-            scene.save(self.scenes.parent / info["scene"], q_start=job.q_start, T_world_cam=job.view.T_world_cam)
+            path = self.scenes / f"job_{job.seq:05d}.npz"
+            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam)
+            info["scene"] = f"{self.scenes.name}/{path.name}"  # relative to the run directory
         return StepResult(None, self.move(job.q_start, job.next_view), info)
