@@ -122,13 +122,31 @@ def compute_timer(clock: str) -> Callable[[], float]:
     raise ConfigError(f"compute_clock={clock!r}: wall or thread")
 
 
-def save_scenes(cfg: Any) -> bool:
-    """The run recipe's save_scenes switch (the early exits' scenes under DIR/scenes/), checked."""
-    if not isinstance(cfg.save_scenes, bool):
-        raise ConfigError(f"run recipe: save_scenes is true or false, got {cfg.save_scenes!r}")
-    if cfg.save_scenes and cfg.out is None:
-        raise ConfigError("save_scenes=true needs out=DIR: the scenes go to DIR/scenes/")
+SAVE_SCENES = ("none", "early_exits", "all")
+
+
+def save_scenes(cfg: Any) -> str:
+    """The run recipe's save_scenes (which scenes go to DIR/scenes/), checked."""
+    if cfg.save_scenes not in SAVE_SCENES:
+        raise ConfigError(f"run recipe: save_scenes={cfg.save_scenes!r}: one of {', '.join(SAVE_SCENES)}")
+    if cfg.save_scenes != "none" and cfg.out is None:
+        raise ConfigError(f"save_scenes={cfg.save_scenes} needs out=DIR: the scenes go to DIR/scenes/")
     return cfg.save_scenes
+
+
+def make_planner(cfg: Any, bundle: Any, model: PartModel) -> GraspPlanner:
+    """The run's grasp planner (its gripper carries the wrist camera's housing), its world holding the static cell."""
+    static, T_world_bin, rim_z = cell_geometry(cfg.cell)
+    grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
+    kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
+    home = np.asarray(cfg.robot.home, dtype=np.float64)
+    world = CollisionWorld.from_recipe(kin, grip, (model.mesh.vertices, model.mesh.faces), cfg.planning.grasp, home)
+    candidates = Candidates.from_bundle(bundle, np.deg2rad(float(cfg.planning.ranking.symmetry_step_deg)))
+    planner = GraspPlanner(kin, world, grip, candidates, model.centroid, T_world_bin, rim_z, GraspPlanner.place_pose(cfg.planning),
+                           cfg.planning, np.asarray(cfg.robot.speed, dtype=np.float64),
+                           np.asarray(cfg.robot.acceleration, dtype=np.float64))
+    world.set_scene(static)
+    return planner
 
 
 def build(cfg: Any) -> Run:
@@ -139,7 +157,8 @@ def build(cfg: Any) -> Run:
     if not 0 < float(cfg.oracle_min_overlap) <= 1:
         raise ConfigError(f"oracle_min_overlap={cfg.oracle_min_overlap}: a fraction of a mask, in (0, 1]")
     timer = compute_timer(cfg.compute_clock)
-    scenes = Path(cfg.out) / "scenes" if save_scenes(cfg) else None
+    which = save_scenes(cfg)
+    scenes = None if which == "none" else Path(cfg.out) / "scenes"
     bundle = bundle_for(cfg.bundle, cfg.segmenter)
     if cfg.cell.name != "sim":
         raise ConfigError(f"cell={cfg.cell.name!r}: only the simulated cell (cell=sim) exists so far; "
@@ -158,7 +177,7 @@ def build(cfg: Any) -> Run:
         else:
             segmenter = MaskRCNNSegmenter.from_bundle(bundle, device=cfg.device)
         p = cfg.perception
-        static, T_world_bin, rim_z = cell_geometry(cfg.cell)
+        static, T_world_bin, _ = cell_geometry(cfg.cell)
         seed = int(cfg.planning.seed)
         perception = Perception(
             make_depth_estimator(p.depth), segmenter,
@@ -166,17 +185,9 @@ def build(cfg: Any) -> Run:
             else make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
-        grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
-        kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
-        home = np.asarray(cfg.robot.home, dtype=np.float64)
-        world = CollisionWorld.from_recipe(kin, grip, (model.mesh.vertices, model.mesh.faces), cfg.planning.grasp, home)
-        candidates = Candidates.from_bundle(bundle, np.deg2rad(float(cfg.planning.ranking.symmetry_step_deg)))
-        planner = GraspPlanner(kin, world, grip, candidates, model.centroid, T_world_bin, rim_z, GraspPlanner.place_pose(cfg.planning),
-                               cfg.planning, np.asarray(cfg.robot.speed, dtype=np.float64),
-                               np.asarray(cfg.robot.acceleration, dtype=np.float64))
-        world.set_scene(static)
-        views = Viewpoints(kin, world, T_world_bin, cfg.planning.viewpoints, home)
+        planner = make_planner(cfg, bundle, model)
+        views = Viewpoints(planner.kin, planner.world, T_world_bin, cfg.planning.viewpoints, np.asarray(cfg.robot.home, dtype=np.float64))
     except BaseException:
         sim.close()
         raise
-    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes), bundle, sim, timer, model)
+    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes, every=which == "all"), bundle, sim, timer, model)

@@ -301,7 +301,8 @@ class PickLoop:
         self.write({"kind": "recheck", "track": pick.plan.track_id, "stale": why,
                     "outcome": "held" if why is None else "planned again" if again is not None else "refuted",
                     "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s, "wait_s": wait,
-                    "recheck_ms": res.result.info.get("recheck_ms")})
+                    "recheck_ms": res.result.info.get("recheck_ms"),
+                    **{k: res.result.info[k] for k in ("scene",) if k in res.result.info}})
         if why is None:
             return planned
         return None if again is None else (again, job, res, 0.0)  # its compute: waited for in this record
@@ -385,7 +386,7 @@ class PickLoop:
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
-                                    "poses", "from_prior", "rejected", *STEP_TIMES) if k in info},
+                                    "poses", "from_prior", "rejected", *STEP_TIMES, "scene") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
             rec["truth"] = gt

@@ -203,11 +203,11 @@ class Perception:
 
 class PickPipeline:
     """The worker's step: perceive the job's frame, plan the pick from the job's start. With `scenes` (a directory),
-    a frame that gives no pick leaves its scene there (Scene.save, with the start joints and the camera pose), to be
-    planned again offline: what blocked an early exit."""
+    a scene that gives no pick (`every`: each scene planned) is left there (Scene.save, with the start joints and the
+    camera pose), to be planned again offline: what blocked an early exit, what the run's planning cost."""
 
-    def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None) -> None:
-        self.perception, self.planner, self.scenes = perception, planner, scenes
+    def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None, every: bool = False) -> None:
+        self.perception, self.planner, self.scenes, self.every = perception, planner, scenes, every
 
     def move(self, q_from: F64, view: Viewpoint) -> Motion | None:
         return self.planner.move("to_view", q_from, view.q)
@@ -231,14 +231,20 @@ class PickPipeline:
                     failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
                     planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)
-        if plan is None:
+        moves = None  # to the next viewpoint from the release, and the retreat from the lift's top
+        if plan is not None:
+            moves = (self.planner.move("to_view", plan.release, job.next_view.q),
+                     self.planner.move("retreat", plan.phase("lift").end, job.next_view.q))
+            if any(m is None for m in moves):
+                info["failures"]["no motion to the next viewpoint"] = 1
+                moves = None
+        if self.scenes is not None and (self.every or moves is None):
+            path = self.scenes / f"job_{job.seq:05d}.npz"
+            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam)
+            info["scene"] = f"{self.scenes.name}/{path.name}"  # relative to the run directory
+        if moves is None:
             return None
-        to_view = self.planner.move("to_view", plan.release, job.next_view.q)
-        retreat = self.planner.move("retreat", plan.phase("lift").end, job.next_view.q)
-        if to_view is None or retreat is None:
-            info["failures"]["no motion to the next viewpoint"] = 1
-            return None
-        return Pick(plan, to_view, retreat, job.next_view, tuple(scene.targets),
+        return Pick(plan, *moves, job.next_view, tuple(scene.targets),
                     centre(scene.targets[plan.target].T_world_obj, self.perception.centroid), scene.voxels)
 
     def __call__(self, job: Job) -> StepResult:
@@ -254,8 +260,4 @@ class PickPipeline:
             return StepResult(None, None, info)
         if (pick := self.plan(scene, job, info)) is not None:
             return StepResult(pick, None, info)
-        if self.scenes is not None:
-            path = self.scenes / f"job_{job.seq:05d}.npz"
-            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam)
-            info["scene"] = f"{self.scenes.name}/{path.name}"  # relative to the run directory
         return StepResult(None, self.move(job.q_start, job.next_view), info)

@@ -29,6 +29,9 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `aborted`: the attempt under way when Ctrl-C came (not counted as an attempt);
 - `end`: why the run stopped.
 
+With `save_scenes`, an attempt, early exit or recheck whose job planned in a scene kept under DIR/scenes/ names
+it (`scene`, relative to DIR: Scene.load reads it back with the planner's start joints and the camera pose).
+
 `compute_s` is what a job cost on the run's compute clock (wall time, or the worker
 thread's CPU time with compute_clock=thread), `compute_cpu_s` the worker thread's CPU time,
 `wait_s` what the robot waited for it; `depth_s`, `segment_s`, `pose_s` and `buffer_scene_s` the

@@ -18,7 +18,8 @@ from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.config import compose
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import transform
-from pickalo.runtime.pick.build import build
+from pickalo.runtime.partmodel import PartModel
+from pickalo.runtime.pick.build import build, make_planner
 from pickalo.runtime.pick.loop import LoopConfig, PickLoop, Stop
 from pickalo.runtime.pick.runlog import RunLog, read_runlog
 from pickalo.runtime.pick.worker import Job
@@ -78,16 +79,20 @@ def held_part(run):
 
 
 def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
-    s, rec, removed, left = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0", "save_scenes=true"))
-    # Each early exit left its scene (the first frame's, at least: no track is confirmed in one view), as it was planned.
+    cfg = recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0", "save_scenes=all")
+    s, rec, removed, left = run_loop(cfg)
+    # Every scene planned in was left as it was planned: an early exit's (the first frame's, at least: no track is
+    # confirmed in one view) plans nothing again, a pick's plans a pick again (bench/replan.py times them).
     exits = [r for r in rec if r["kind"] == "early_exit"]
-    assert exits and all("scene" in r for r in exits)
-    static = cell_geometry(recipe(bundle_b, cache, tmp_path / "run").cell)[0]
-    for r in exits:
+    att = [r for r in rec if r["kind"] == "attempt"]
+    assert exits and all("scene" in r for r in exits + att)
+    static = cell_geometry(cfg.cell)[0]
+    planner = make_planner(cfg, bundle_b, PartModel.from_bundle(bundle_b))
+    for r in exits + att:
         scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
         assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
         assert extra["q_start"].shape == (6,) and extra["T_world_cam"].shape == (4, 4)
-    att = [r for r in rec if r["kind"] == "attempt"]
+        assert (planner.plan(scene, extra["q_start"])[0] is None) == (r["kind"] == "early_exit")
     # Parts really leave the bin. Not every reported pick need arrive: a part dropped on the
     # way to the tray passes the paper's encoder checks (they watch the close and the lift).
     assert s["picks"] >= 1 and removed >= 1
@@ -111,11 +116,11 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
 
 
-def test_save_scenes_is_a_switch_that_needs_a_run_directory(bundle_b, cache, tmp_path):
-    with pytest.raises(ConfigError, match="save_scenes is true or false"):
-        build(recipe(bundle_b, cache, tmp_path / "run", "save_scenes=maybe"))
+def test_save_scenes_is_one_of_three_and_needs_a_run_directory(bundle_b, cache, tmp_path):
+    with pytest.raises(ConfigError, match="save_scenes=True: one of none, early_exits, all"):
+        build(recipe(bundle_b, cache, tmp_path / "run", "save_scenes=true"))
     with pytest.raises(ConfigError, match="needs out=DIR"):
-        build(compose("run", [f"bundle={bundle_b.root}", "segmenter=oracle", "save_scenes=true"]))
+        build(compose("run", [f"bundle={bundle_b.root}", "segmenter=oracle", "save_scenes=early_exits"]))
 
 
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
@@ -172,7 +177,7 @@ def test_a_plan_is_rechecked_against_a_later_frame_of_the_bin(bundle_b, cache, t
     """Masked time's recheck, against the simulator's truth: a pick planned from one frame still holds in a later
     frame of the unchanged bin; it is refuted (a stage-1 collision) once another part lies where a finger goes (and
     what is planned again instead is clear of it), and (free space) once its own part is gone."""
-    run = build(recipe(bundle_b, cache, tmp_path / "run", "parts=8"))
+    run = build(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "save_scenes=early_exits"))
     try:
         pipe, robot, camera, w = run.pipeline, run.robot, run.camera, run.sim.world
         view = run.views.next()
@@ -184,7 +189,9 @@ def test_a_plan_is_rechecked_against_a_later_frame_of_the_bin(bundle_b, cache, t
 
         pick = None
         for _ in range(3):  # a target is one seen in two views
-            pick = pick or pipe(job()).pick
+            res = pipe(job())
+            assert ("scene" in res.info) == (res.pick is None)  # save_scenes=early_exits: the scenes that gave no pick
+            pick = pick or res.pick
         assert pick is not None
         assert pipe(job(recheck=pick)).stale is None
 
