@@ -2,13 +2,16 @@
 
 Targets (issue 8): p50 <= 20 ms and p95 <= 100 ms on this CPU.
 
-The scene is what the pick loop would hand the planner: sample part B onboarded by the real
-pipeline (its grasp database and symmetry), a heap of it dropped into the simulated cell's
-bin by pybullet (runtime/sim/world.py), a depth image ray-cast from the next viewpoint,
+The planner is the run's (make_planner: its gripper carries the wrist camera's housing); the scene is
+what the pick loop would hand it: sample part B onboarded by the real pipeline (its grasp database and
+symmetry), a heap of it dropped into the simulated cell's bin by pybullet (runtime/sim/world.py), a
+depth image ray-cast from the next viewpoint,
 the highest parts seen well enough as validated targets (their true poses perturbed like estimates),
 and every depth point no target or static box explains as occupied voxels (runtime/scene.py).
 After each plan the picked part is taken out of the simulation and the heap settles; a scene
 with no feasible grasp in the top fraction is an early exit and the next viewpoint is used.
+A run's plans try more candidates than these do (its heap is deeper, its voxels come from noisy depth):
+`make bench ONLY=replan RUN=DIR` times a run's own scenes (save_scenes=all).
 """
 
 from __future__ import annotations
@@ -25,14 +28,12 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import pybullet as pb  # noqa: E402
 import trimesh  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
 from pickalo.runtime.bundle import load_bundle  # noqa: E402
-from pickalo.runtime.config import RECIPES, compose  # noqa: E402
+from pickalo.runtime.config import compose  # noqa: E402
 from pickalo.runtime.geometry import axis_angle, transform  # noqa: E402
-from pickalo.runtime.grasp_planning import GraspPlanner  # noqa: E402
-from pickalo.runtime.gripper import Gripper  # noqa: E402
 from pickalo.runtime.partmodel import PartModel  # noqa: E402
+from pickalo.runtime.pick.build import make_planner  # noqa: E402
 from pickalo.runtime.render import SceneCaster, image_pixels  # noqa: E402
 from pickalo.runtime.scene import SceneBuilder, Target  # noqa: E402
 from pickalo.runtime.sim.world import World  # noqa: E402
@@ -63,10 +64,8 @@ def bundle_b(root: Path):
 def main() -> None:
     t_all = time.perf_counter()
     rng = np.random.default_rng(0)
-    planning = OmegaConf.load(RECIPES / "planning" / "default.yaml")
-    robot = OmegaConf.load(RECIPES / "robot" / "ur5e.yaml")
-    cell = OmegaConf.load(RECIPES / "cell" / "sim.yaml")
-    perception = OmegaConf.load(RECIPES / "perception" / "default.yaml")
+    cfg = compose("run", [])
+    planning, robot, cell, perception = cfg.planning, cfg.robot, cfg.cell, cfg.perception
     with tempfile.TemporaryDirectory() as d:
         bundle = bundle_b(Path(d))
         print(f"bundle part_b: {len(bundle.grasps)} grasps, symmetry order {bundle.symmetry.order}")
@@ -75,7 +74,7 @@ def main() -> None:
         world.reset(seed=0, parts=PARTS)
         print(f"heap of {PARTS} parts settled in {time.perf_counter() - t:.1f} s")
 
-        planner = GraspPlanner.from_recipes(bundle, planning, robot, cell, Gripper.load("robotiq_2f85"))
+        planner = make_planner(cfg, bundle)  # the run's: its gripper carries the wrist camera
         kin, cw, cand, static = planner.kin, planner.world, planner.candidates, planner.world.static
         home = np.array(robot.home, dtype=float)
         mesh = bundle.mesh

@@ -25,7 +25,6 @@ from omegaconf import OmegaConf  # noqa: E402
 
 from pickalo.runtime.bundle import load_bundle  # noqa: E402
 from pickalo.runtime.collision import cell_geometry  # noqa: E402
-from pickalo.runtime.partmodel import PartModel  # noqa: E402
 from pickalo.runtime.pick.build import make_planner  # noqa: E402
 from pickalo.runtime.pick.runlog import read_runlog  # noqa: E402
 from pickalo.runtime.scene import Scene  # noqa: E402
@@ -35,7 +34,7 @@ def main(run: Path) -> None:
     t_all = time.perf_counter()
     cfg = OmegaConf.load(run / "run.yaml")
     bundle = load_bundle(cfg.bundle)
-    planner = make_planner(cfg, bundle, PartModel.from_bundle(bundle))
+    planner = make_planner(cfg, bundle)
     static = cell_geometry(cfg.cell)[0]
     logged = [r for r in read_runlog(run) if r.get("scene") and r.get("planning_cpu_ms") is not None]
     if not logged:

@@ -19,14 +19,13 @@ import numpy as np
 from pickalo.runtime.buffer import PoseBuffer
 from pickalo.runtime.bundle import Bundle, load_bundle
 from pickalo.runtime.cell import Camera, Gripper, Robot, pose_from_recipe
-from pickalo.runtime.collision import CollisionWorld, cell_geometry
+from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.depth import make_depth_estimator
 from pickalo.runtime.errors import BundleError, ConfigError
-from pickalo.runtime.grasp_planning import Candidates, GraspPlanner
+from pickalo.runtime.grasp_planning import GraspPlanner
 from pickalo.runtime.geometry import F64, inverse, transform
 from pickalo.runtime.gripper import Box
 from pickalo.runtime.gripper import Gripper as GripperModel
-from pickalo.runtime.kinematics import Kinematics
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.pick.pipeline import Perception, PickPipeline, stereo_rig
 from pickalo.runtime.pick.worker import Worker
@@ -134,19 +133,10 @@ def save_scenes(cfg: Any) -> str:
     return cfg.save_scenes
 
 
-def make_planner(cfg: Any, bundle: Any, model: PartModel) -> GraspPlanner:
-    """The run's grasp planner (its gripper carries the wrist camera's housing), its world holding the static cell."""
-    static, T_world_bin, rim_z = cell_geometry(cfg.cell)
+def make_planner(cfg: Any, bundle: Bundle) -> GraspPlanner:
+    """The run's grasp planner: its gripper carries the wrist camera's housing."""
     grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
-    kin = Kinematics.from_recipes(cfg.robot, grip, cfg.planning)
-    home = np.asarray(cfg.robot.home, dtype=np.float64)
-    world = CollisionWorld.from_recipe(kin, grip, (model.mesh.vertices, model.mesh.faces), cfg.planning.grasp, home)
-    candidates = Candidates.from_bundle(bundle, np.deg2rad(float(cfg.planning.ranking.symmetry_step_deg)))
-    planner = GraspPlanner(kin, world, grip, candidates, model.centroid, T_world_bin, rim_z, GraspPlanner.place_pose(cfg.planning),
-                           cfg.planning, np.asarray(cfg.robot.speed, dtype=np.float64),
-                           np.asarray(cfg.robot.acceleration, dtype=np.float64))
-    world.set_scene(static)
-    return planner
+    return GraspPlanner.from_recipes(bundle, cfg.planning, cfg.robot, cfg.cell, grip)
 
 
 def build(cfg: Any) -> Run:
@@ -185,7 +175,7 @@ def build(cfg: Any) -> Run:
             else make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
-        planner = make_planner(cfg, bundle, model)
+        planner = make_planner(cfg, bundle)
         views = Viewpoints(planner.kin, planner.world, T_world_bin, cfg.planning.viewpoints, np.asarray(cfg.robot.home, dtype=np.float64))
     except BaseException:
         sim.close()

@@ -18,7 +18,6 @@ from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.config import compose
 from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.geometry import transform
-from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.pick.build import build, make_planner
 from pickalo.runtime.pick.loop import LoopConfig, PickLoop, Stop
 from pickalo.runtime.pick.runlog import RunLog, read_runlog
@@ -87,7 +86,7 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     att = [r for r in rec if r["kind"] == "attempt"]
     assert exits and all("scene" in r for r in exits + att)
     static = cell_geometry(cfg.cell)[0]
-    planner = make_planner(cfg, bundle_b, PartModel.from_bundle(bundle_b))
+    planner = make_planner(cfg, bundle_b)
     for r in exits + att:
         scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
         assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
