@@ -48,7 +48,8 @@ start_tolerance: 0.01    # rad: a plan must start this close to the robot's join
 window_minutes: 5        # metrics window (paper: 5 minutes)
 save_scenes: none        # none | early_exits: each frame that gave no pick leaves its scene (targets, voxels, the start
                          #   joints, the camera pose) in DIR/scenes/job_N.npz (~50 kB; Scene.load reads it), named by the
-                         #   record's `scene`: to plan it again offline | all: every scene planned (each pick's too, ~25 MB
+                         #   record's `scene`: to plan it again offline (in simulation with the frame's truth: every
+                         #   part's id and pose, truth_ids / truth_poses) | all: every scene planned (each pick's too, ~25 MB
                          #   in 30 minutes): `make bench ONLY=replan RUN=DIR` times the run's own planning again. Its
                          #   writing (~10 ms) counts in the job's compute
 

@@ -133,6 +133,14 @@ def save_scenes(cfg: Any) -> str:
     return cfg.save_scenes
 
 
+def truth_arrays(truth: Any) -> dict[str, np.ndarray]:
+    """A simulated frame's truth for a saved scene, read offline only: every part's id and T_world_obj. The worker
+    saves during its job, and the loop never captures while a job is in flight: the last capture is the job's."""
+    ids = sorted(truth.part_poses)
+    return {"truth_ids": np.array(ids, dtype=np.int64),
+            "truth_poses": np.array([truth.part_poses[i] for i in ids], dtype=np.float64).reshape(-1, 4, 4)}
+
+
 def make_planner(cfg: Any, bundle: Bundle) -> GraspPlanner:
     """The run's grasp planner: its gripper carries the wrist camera's housing."""
     grip = with_camera(GripperModel.from_recipe(cfg.gripper), pose_from_recipe(cfg.robot.T_flange_cam), cfg.camera.body)
@@ -180,4 +188,4 @@ def build(cfg: Any) -> Run:
     except BaseException:
         sim.close()
         raise
-    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes, every=which == "all"), bundle, sim, timer, model)
+    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes, every=which == "all", extras=lambda: truth_arrays(sim.truth())), bundle, sim, timer, model)

@@ -18,7 +18,7 @@ reach the pose buffer with the next job (`picked`, `grasp_failed`).
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -204,10 +204,12 @@ class Perception:
 class PickPipeline:
     """The worker's step: perceive the job's frame, plan the pick from the job's start. With `scenes` (a directory),
     a scene that gives no pick (`every`: each scene planned) is left there (Scene.save, with the start joints and the
-    camera pose), to be planned again offline: what blocked an early exit, what the run's planning cost."""
+    camera pose), to be planned again offline: what blocked an early exit, what the run's planning cost. `extras`
+    adds arrays to each (a simulated cell: the truth of the frame)."""
 
-    def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None, every: bool = False) -> None:
-        self.perception, self.planner, self.scenes, self.every = perception, planner, scenes, every
+    def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None, every: bool = False,
+                 extras: Callable[[], dict[str, np.ndarray]] | None = None) -> None:
+        self.perception, self.planner, self.scenes, self.every, self.extras = perception, planner, scenes, every, extras
 
     def move(self, q_from: F64, view: Viewpoint) -> Motion | None:
         return self.planner.move("to_view", q_from, view.q)
@@ -240,7 +242,7 @@ class PickPipeline:
                 moves = None
         if self.scenes is not None and (self.every or moves is None):
             path = self.scenes / f"job_{job.seq:05d}.npz"
-            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam)
+            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam, **(self.extras() if self.extras else {}))
             info["scene"] = f"{self.scenes.name}/{path.name}"  # relative to the run directory
         if moves is None:
             return None

@@ -91,6 +91,11 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
         scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
         assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
         assert extra["q_start"].shape == (6,) and extra["T_world_cam"].shape == (4, 4)
+        # The simulator's truth of the frame: every part in the cell, each target estimated on one of them.
+        assert extra["truth_poses"].shape == (len(extra["truth_ids"]), 4, 4) and len(extra["truth_ids"]) >= 8 - removed
+        c = np.append(bundle_b.part["centroid"], 1.0)
+        near = [np.linalg.norm((extra["truth_poses"] @ c)[:, :3] - (t.T_world_obj @ c)[:3], axis=1).min() for t in scene.targets]
+        assert all(d < 0.02 for d in near)
         assert (planner.plan(scene, extra["q_start"])[0] is None) == (r["kind"] == "early_exit")
     # Parts really leave the bin. Not every reported pick need arrive: a part dropped on the
     # way to the tray passes the paper's encoder checks (they watch the close and the lift).
