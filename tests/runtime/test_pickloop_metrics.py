@@ -144,6 +144,13 @@ def test_report_cli_tables_runs_and_draws(tmp_path, capsys):
     assert main(["report", dirs[0], f"out={tmp_path / 'first.png'}", "minutes=1"]) == 0
     out = capsys.readouterr().out  # the first simulated minute: attempts at 10, 20, 50 s (2 picked), one early exit
     assert "66.7%" in out and "25.0%" in out and re.search(r"│\s+120\s+│", out) and "first 1 simulated minutes" in out
+    # The paper's ablation tables: each run over its first 1 and 2 minutes; none over 3 (the runs end at 2.5).
+    assert main(["report", *dirs, f"out={tmp_path / 'paper.png'}", "minutes=1,2,3"]) == 0
+    out = capsys.readouterr().out
+    for k in range(2):
+        assert re.search(rf"│\s+1 │ run{k}\s+│.*│\s+120\.0 │\s+66\.7% │\s+25\.0% │", out)
+        assert re.search(rf"│\s+2 │ run{k}\s+│.*│\s+90\.0 │\s+75\.0% │\s+42\.9% │", out)
+    assert not re.search(r"│\s+3 │ run", out)
     assert cv2.imread(str(tmp_path / "cmp.png")) is not None
 
 
