@@ -473,7 +473,7 @@ class GraspPlanner:
             w.hold(p, T_tcp_obj)
             return mp.checked("to_place", W, check, carry)
 
-        moved = mp.free("to_place", lift.end, q_place, check, carry, accept=transport)
+        moved = mp.free("to_place", lift.end, q_place, check, carry, accept=transport, via_first=mp.cfg.carry_via_first)
         if moved is None:
             return "stage2: no motion to the place pose"
         w.hold(None)

@@ -51,14 +51,17 @@ class MotionConfig:
     approach_speed: float
     lift_speed: float
     shallow_carry_speed: float
+    carry_via_first: bool
 
     @classmethod
     def from_recipe(cls, cfg: Any) -> MotionConfig:
         c = to_plain(cfg)
         try:
-            out = cls(**{k: float(c[k]) for k in cls.__dataclass_fields__})
+            out = cls(**{k: c[k] if f.type == "bool" else float(c[k]) for k, f in cls.__dataclass_fields__.items()})
         except KeyError as e:
             raise ConfigError(f"planning recipe section motion lacks {e}; see recipes/planning/default.yaml") from e
+        if not isinstance(out.carry_via_first, bool):
+            raise ConfigError(f"planning motion: carry_via_first is true or false, got {out.carry_via_first!r}")
         speeds = {k: getattr(out, k) for k in ("approach_speed", "lift_speed", "shallow_carry_speed")}
         if bad := {k: v for k, v in speeds.items() if not 0 < v <= 1}:
             raise ConfigError(f"planning motion: speeds are fractions of the arm's limits, in (0, 1]; got {bad}")
@@ -159,21 +162,25 @@ class MotionPlanner:
         return Motion(phase, W, first.speed, tr.duration, ((first.phase, float(tr.tau[j])), (second, tr.duration)))
 
     def free(self, phase: str, q_from: F64, q_to: F64, check: Iterable[str], speed: float = 1.0,
-             accept: Callable[[F64], Motion | None] | None = None) -> Motion | None:
+             accept: Callable[[F64], Motion | None] | None = None, via_first: bool = False) -> Motion | None:
         """A collision-free motion between two configurations at `speed` (None: none found in time): the straight
-        joint path, else through one via point above it (`via`), else RRTConnect's. `accept`: what a path found
-        becomes (None: refused); by default the path itself, checked densely."""
+        joint path, else through one via point above it (`via`; `via_first`: that one first), else RRTConnect's.
+        `accept`: what a path found becomes (None: refused); by default the path itself, checked densely."""
         accept = accept or partial(self.checked, phase, check=check, speed=speed)
         check = frozenset(check)
         q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
         self.check = check
         if not (self.valid(q_from) and self.valid(q_to)):
             return None
-        if (direct := accept(np.stack([q_from, q_to]))) is not None:
-            return direct
-        q_via = self.via(q_from, q_to)
-        if q_via is not None and (over := accept(np.stack([q_from, q_via, q_to]))) is not None:
-            return over
+
+        def over() -> F64 | None:
+            q_via = self.via(q_from, q_to)
+            return None if q_via is None else np.stack([q_from, q_via, q_to])
+
+        paths = (over, lambda: np.stack([q_from, q_to]))
+        for path in paths if via_first else reversed(paths):
+            if (W := path()) is not None and (motion := accept(W)) is not None:
+                return motion
         for _ in range(int(self.cfg.planner_queries)):  # a path the planner's coarse checks passed may fail the dense ones
             path = self._rrt(q_from, q_to, check)
             if path is None:

@@ -72,6 +72,11 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
                            #   with the TCP raised this much is tried before RRTConnect (0: none). The carry's straight
                            #   path grazes the bin's wall with the part in 27 of 40 plans (make bench ONLY=planning); over
                            #   it, the transport is checked in 162 instead of 470 collision queries, and is 1.8 % quicker
+  carry_via_first: true    # the transport tries the path over the via point before its straight joint path, which grazes
+                           #   the bin's wall with the part in 86 of 97 plans of a run (make bench ONLY=replan
+                           #   RUN=work/runs/s18_unmasked, 98 plans): planning p50 -2 ms (5 interleaved pairs on a busy
+                           #   host, p50s 25-37 ms: -1.1, -5.9, -2.5, +1.8, -2.0), the same outcomes (98 of 98), motion
+                           #   time 2.270 -> 2.271 s a pick
   range: 1.0               # rad, RRTConnect's extension length
   check_resolution: 0.03   # rad, motion checks while planning (joint-space)
   validate_resolution: 0.01  # rad (max-norm), every motion handed out is re-checked this densely

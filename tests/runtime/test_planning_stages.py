@@ -180,6 +180,22 @@ def test_a_motion_whose_straight_path_hits_the_wall_goes_over_it_before_any_rrt(
     assert mp.free("test", q0, q1, P.strict) is not None and calls  # RRTConnect's
 
 
+def test_via_first_tries_the_path_over_the_via_point_before_the_straight_one(cell):
+    """High over the bin both paths are free: the straight joint path is taken, or with via_first the one over the
+    via point (the transport's order, planning.motion.carry_via_first); through the wall, via_first still goes over."""
+    P, mp = cell.planner, cell.planner.motion
+    cell.world.set_scene(cell.static)
+    down = np.diag([1.0, -1.0, -1.0])
+    q0 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.0, -0.05, 0.45)), cell.home)
+    q1 = cell.kin.ik(cell.T_world_bin @ transform(down, (0.1, 0.05, 0.45)), q0)
+    assert len(mp.free("test", q0, q1, P.strict).waypoints) == 2
+    m = mp.free("test", q0, q1, P.strict, via_first=True)
+    assert len(m.waypoints) == 3 and not any(cell.world.robot_collides(q, P.strict) for q in sampled(m))
+    np.testing.assert_allclose(cell.kin.fk(m.waypoints[1])[2, 3], cell.kin.fk((q0 + q1) / 2)[2, 3] + mp.cfg.via_rise, atol=1e-3)
+    q0, q1 = out_over_the_wall(cell, 0.198)
+    assert len(mp.free("test", q0, q1, P.strict, via_first=True).waypoints) == 3
+
+
 def test_a_pick_plan_in_a_cluttered_bin_is_continuous_straight_and_collision_free(cell):
     poses = pile(30, cell.T_world_bin, seed=4)
     rng = np.random.default_rng(4)
