@@ -24,7 +24,6 @@ import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from pickalo.runtime.bundle import load_bundle  # noqa: E402
-from pickalo.runtime.collision import cell_geometry  # noqa: E402
 from pickalo.runtime.config import compose  # noqa: E402
 from pickalo.runtime.pick.build import make_planner  # noqa: E402
 from pickalo.runtime.pick.runlog import read_runlog  # noqa: E402
@@ -36,14 +35,13 @@ def main(run: Path) -> None:
     cfg = OmegaConf.merge(compose("run", []), OmegaConf.load(run / "run.yaml"))  # keys newer than the run: today's
     bundle = load_bundle(cfg.bundle)
     planner = make_planner(cfg, bundle)
-    static = cell_geometry(cfg.cell)[0]
     logged = [r for r in read_runlog(run) if r.get("scene") and r.get("planning_cpu_ms") is not None]
     if not logged:
         print(f"bench/replan.py: {run} logged no planned scene (run it with save_scenes=all); not measured")
         return
     cpu, tried, motion, same = [], [], [], 0
     for r in logged:
-        scene, extra = Scene.load(run / r["scene"], static)
+        scene, extra = Scene.load(run / r["scene"], planner.world.static)
         plan, stats = planner.plan(scene, extra["q_start"])
         cpu.append(stats.cpu_planning * 1e3)
         tried.append(stats.tried)

@@ -302,7 +302,7 @@ class PickLoop:
                     "outcome": "held" if why is None else "planned again" if again is not None else "refuted",
                     "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s, "wait_s": wait,
                     "recheck_ms": res.result.info.get("recheck_ms"),
-                    **{k: res.result.info[k] for k in ("scene",) if k in res.result.info}})
+                    **({"scene": res.result.info["scene"]} if "scene" in res.result.info else {})})
         if why is None:
             return planned
         return None if again is None else (again, job, res, 0.0)  # its compute: waited for in this record
