@@ -39,12 +39,13 @@ def main(run: Path) -> None:
     if not logged:
         print(f"bench/replan.py: {run} logged no planned scene (run it with save_scenes=all); not measured")
         return
-    cpu, tried, motion, same = [], [], [], 0
+    cpu, tried, motion, same, split = [], [], [], 0, []
     for r in logged:
         scene, extra = Scene.load(run / r["scene"], planner.world.static)
         plan, stats = planner.plan(scene, extra["q_start"])
         cpu.append(stats.cpu_planning * 1e3)
         tried.append(stats.tried)
+        split.append((stats.t_rank, stats.t_stage1, stats.t_stage2))
         motion += [] if plan is None else [plan.duration]
         same += (plan is None) == (r["kind"] == "early_exit")
     c, was = np.asarray(cpu), np.array([r["planning_cpu_ms"] for r in logged])
@@ -54,6 +55,9 @@ def main(run: Path) -> None:
     print(f"  again    p50 {np.percentile(c, 50):6.1f} ms   p95 {np.percentile(c, 95):6.1f} ms   max {c.max():6.1f} ms")
     print(f"  the run  p50 {np.percentile(was, 50):6.1f} ms   p95 {np.percentile(was, 95):6.1f} ms   max {was.max():6.1f} ms")
     print(f"  candidates tried per plan: median {int(np.median(tried))} again, {int(np.median([r['tried'] for r in logged]))} in the run")
+    rank, s1, s2 = np.mean(split, axis=0) * 1e3
+    print(f"  per plan on average (wall): rank {rank:.1f} ms, stage 1 {s1:.1f} ms ({s1 * 1e3 / max(1, np.mean(tried)):.1f} us a "
+          f"candidate tried), stage 2 {s2:.1f} ms")
     if motion:
         print(f"  the picks planned again: {np.mean(motion):.3f} s of motion each on average (pre-grasp to the tray)")
     print(f"  CPU load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; bench took {time.perf_counter() - t_all:.0f} s")
