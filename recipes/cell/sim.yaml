@@ -71,8 +71,10 @@ gripper:                 # the simulated fingers (geometry, stroke and force: th
   speed: 0.15            # m/s opening / closing speed (Robotiq 2F-85: 0.02-0.15)
   contact_fraction: 0.25 # closing fingers that slow below this fraction of that speed have met the part: from then on
                          #   the grip force itself squeezes (a velocity motor left pushing sank the pads 1.5 mm into it)
-  stall_speed: 0.005     # m/s: fingers slower than this have stopped (on a part or closed); the pads
-                         #   creep at 2-5 mm/s for a while on a part that settles between them
+  stall_speed: 0.005     # m/s: fingers whose width moved slower than this on average over settle_time have stopped (on
+                         #   a part or closed). On average: squeezing a part in a heap, the speed samples jitter by tens of
+                         #   mm/s while the width holds within ~0.1 mm (held to each sample, 40 % of a run's closes ran
+                         #   to the ~0.9 s time limit)
   settle_time: 0.05      # s the fingers must stay stalled before close() / open() returns
   at_target: 0.0005      # m: an open() to a width the fingers already hold (and rest at) returns at once
 

@@ -117,19 +117,20 @@ class SimGripper:
             moving = moving or fast
 
     def _run_until_stalled(self) -> None:
-        """Step until both fingers have stopped for `settle_time` (or a full stroke's time passed)."""
+        """Step until the fingers have stopped: over the last `settle_time` their width moved less than `stall_speed`
+        would in that time (or a full stroke's time passed). The width, not the speed samples: squeezing a part in a
+        heap, the encoder's speed jitters by tens of mm/s each step while the width holds within ~0.1 mm, and a
+        speed held below `stall_speed` for `settle_time` came only at the time limit (~0.9 s, 40 % of a run's closes)."""
         w = self.world
-        stall, hold = float(self.cfg.stall_speed), float(self.cfg.settle_time)
-        t0, since = w.time, None
-        limit = (self.model.stroke_max - self.model.stroke_min) / float(self.cfg.speed) + 2 * hold + 0.2
+        still = float(self.cfg.stall_speed) * float(self.cfg.settle_time)
+        widths: deque[float] = deque(maxlen=max(1, int(round(float(self.cfg.settle_time) / w.dt))) + 1)
+        t0 = w.time
+        limit = (self.model.stroke_max - self.model.stroke_min) / float(self.cfg.speed) + 2 * float(self.cfg.settle_time) + 0.2
         while w.time - t0 < limit:
             w.step(1)
-            if abs(self._state()[1]) < stall:
-                since = w.time if since is None else since
-                if w.time - since >= hold:
-                    return
-            else:
-                since = None
+            widths.append(self._state()[0])
+            if len(widths) == widths.maxlen and max(widths) - min(widths) < still:
+                return
 
     # -- the Gripper protocol -----------------------------------------------------------
     def open(self, width: float | None = None, wait: bool = True) -> None:

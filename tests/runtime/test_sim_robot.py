@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
@@ -115,6 +117,31 @@ def test_a_scripted_grasp_lifts_the_part_and_the_encoder_reads_its_width(recipe,
         assert abs(cell.gripper.width() - 0.032) < 0.0015 and abs(cell.gripper.velocity()) < 0.005
         trace = cell.gripper.trace(t_lift)
         assert len(trace) > 50 and np.all(trace[:, 1] > 0.025)  # held all the way up
+    finally:
+        cell.close()
+
+
+def test_a_close_ends_once_the_width_holds_however_the_speed_samples_jitter(recipe, part_a):
+    """Squeezing a part in a heap, the encoder's speed samples jitter by tens of mm/s each step while the width holds
+    within ~0.1 mm: close() returns once the width has held for settle_time (the stroke here takes ~0.35 s), not at its
+    time limit (~1.2 s in all), and the part is held as before."""
+    cell = flat_part_cell(recipe, part_a)
+    try:
+        T = cell.world.part_pose(1)
+        tcp = top_down(T[:3, 1], T[:3, 3] + [0, 0, -THICK / 2 + cell.gripper_model.tip + 0.002])
+        q_pre, q_grasp = joints_for(kinematics(cell), [lifted(tcp, 0.12), tcp], cell.robot.joints())
+        cell.robot.execute(q_pre[None])
+        cell.gripper.open()
+        cell.robot.execute(q_grasp[None])
+        g, flips = cell.gripper, itertools.count()
+        encoder = g._state
+        g._state = lambda: (lambda w, v: (w, v + 0.03 * (-1) ** next(flips)))(*encoder())  # +-30 mm/s, every sample
+        t = cell.robot.now()
+        g.close(100.0)
+        took = cell.robot.now() - t
+        g._state = encoder
+        assert took < 0.6, took
+        assert abs(g.width() - 0.032) < 0.0015  # the part's 30 mm side, as in the scripted grasp above
     finally:
         cell.close()
 
