@@ -363,8 +363,10 @@ class PickLoop:
         rec["motion_s"] = rec.get("motion_s", 0.0) + r.duration
         hits = [_collision(c) for c in r.collisions if not c.other.startswith("part:")]
         rec["touches"] = rec.get("touches", 0) + len(r.collisions) - len(hits)
-        if touched := sorted({c.link for c in r.collisions if c.other.startswith("part:")}):
-            rec.setdefault("touched", {})[m.phase] = touched  # links that brushed other parts (why a grasp failed)
+        if parts := [c for c in r.collisions if c.other.startswith("part:")]:
+            # the links that brushed parts, and which parts (the target or its neighbours: why a grasp failed)
+            rec.setdefault("touched", {})[m.phase] = sorted({c.link for c in parts})
+            rec.setdefault("touched_parts", {})[m.phase] = sorted({c.other for c in parts})
         rec.setdefault("collisions", []).extend(hits)
         if hits or not r.completed:
             what = ", ".join(f"{h['link']}-{h['other']}" for h in hits) or "a contact"

@@ -10,7 +10,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
   and how many parts the physics simulates then (awake), and where that part is after the attempt
   (left_bin; landed: tray, table, or null: the bin), for the reader (the loop never sees it);
-  `touches` counts the contacts of robot links with other parts, `touched` names those links per phase;
+  `touches` counts the contacts of robot links with other parts, `touched` names those links per phase and
+  `touched_parts` those parts (`part:N`, the simulator's part N; the attempt's own target is `truth.part`);
   `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate

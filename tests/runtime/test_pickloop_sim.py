@@ -116,6 +116,9 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert 1 <= sum(r["truth"]["left_bin"] for r in att) <= removed
     assert sum(r["truth"]["left_bin"] for r in picked) >= 1
     assert all((r["truth"]["landed"] is None) != r["truth"]["left_bin"] for r in att)
+    # Which parts each phase's links brushed: the phases that touched any, each naming the simulator's parts.
+    assert all(set(r.get("touched", {})) == set(r.get("touched_parts", {})) for r in att)
+    assert all(p.startswith("part:") and int(p[5:]) >= 0 for r in att for ps in r.get("touched_parts", {}).values() for p in ps)
     assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it ...
     assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
 
