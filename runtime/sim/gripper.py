@@ -122,14 +122,14 @@ class SimGripper:
         heap, the encoder's speed jitters by tens of mm/s each step while the width holds within ~0.1 mm, and a
         speed held below `stall_speed` for `settle_time` came only at the time limit (~0.9 s, 40 % of a run's closes)."""
         w = self.world
-        still = float(self.cfg.stall_speed) * float(self.cfg.settle_time)
-        widths: deque[float] = deque(maxlen=max(1, int(round(float(self.cfg.settle_time) / w.dt))) + 1)
+        stall, hold = float(self.cfg.stall_speed), float(self.cfg.settle_time)
+        widths: deque[float] = deque(maxlen=max(1, round(hold / w.dt)) + 1)
         t0 = w.time
-        limit = (self.model.stroke_max - self.model.stroke_min) / float(self.cfg.speed) + 2 * float(self.cfg.settle_time) + 0.2
+        limit = (self.model.stroke_max - self.model.stroke_min) / float(self.cfg.speed) + 2 * hold + 0.2
         while w.time - t0 < limit:
             w.step(1)
             widths.append(self._state()[0])
-            if len(widths) == widths.maxlen and max(widths) - min(widths) < still:
+            if len(widths) == widths.maxlen and max(widths) - min(widths) < stall * hold:
                 return
 
     # -- the Gripper protocol -----------------------------------------------------------

@@ -26,17 +26,23 @@ def flat_part_cell(recipe, part_a, yaw: float = 0.4, at=(0.05, 0.02)):
     return cell
 
 
-def grasp(cell, force: float = 100.0, lift: float = 0.25):
-    """Scripted top-down grasp of part 1 across its 30 mm side, from its ground-truth pose."""
+def reach(cell, lift: float = 0.25):
+    """Scripted top-down approach to part 1 across its 30 mm side, from its ground-truth pose, the fingers open
+    around it: its pose, the joints `lift` above the grasp, and the two motions."""
     T = cell.world.part_pose(1)
     assert T[2, 2] > 0.999  # still flat
     # Fingertips 2 mm above the floor: the TCP (pad centres) sits tip + 2 mm above the bottom.
     tcp = top_down(T[:3, 1], T[:3, 3] + [0, 0, -THICK / 2 + cell.gripper_model.tip + 0.002])
-    kin = kinematics(cell)
-    q_pre, q_grasp, q_up = joints_for(kin, [lifted(tcp, 0.12), tcp, lifted(tcp, lift)], cell.robot.joints())
+    q_pre, q_grasp, q_up = joints_for(kinematics(cell), [lifted(tcp, 0.12), tcp, lifted(tcp, lift)], cell.robot.joints())
     moves = [cell.robot.execute(q_pre[None])]
     cell.gripper.open()
     moves.append(cell.robot.execute(q_grasp[None]))
+    return T, q_up, moves
+
+
+def grasp(cell, force: float = 100.0, lift: float = 0.25):
+    """Scripted top-down grasp of part 1 across its 30 mm side, from its ground-truth pose."""
+    T, q_up, moves = reach(cell, lift)
     cell.gripper.close(force)
     width = cell.gripper.width()
     t_lift = cell.robot.now()
@@ -127,12 +133,7 @@ def test_a_close_ends_once_the_width_holds_however_the_speed_samples_jitter(reci
     time limit (~1.2 s in all), and the part is held as before."""
     cell = flat_part_cell(recipe, part_a)
     try:
-        T = cell.world.part_pose(1)
-        tcp = top_down(T[:3, 1], T[:3, 3] + [0, 0, -THICK / 2 + cell.gripper_model.tip + 0.002])
-        q_pre, q_grasp = joints_for(kinematics(cell), [lifted(tcp, 0.12), tcp], cell.robot.joints())
-        cell.robot.execute(q_pre[None])
-        cell.gripper.open()
-        cell.robot.execute(q_grasp[None])
+        reach(cell)
         g, flips = cell.gripper, itertools.count()
         encoder = g._state
         g._state = lambda: (lambda w, v: (w, v + 0.03 * (-1) ** next(flips)))(*encoder())  # +-30 mm/s, every sample
