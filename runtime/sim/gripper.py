@@ -39,12 +39,12 @@ class SimGripper:
     """The `Gripper` protocol on the fingers of a `SimRobot`."""
 
     def __init__(self, world: World, robot: SimRobot, model: Gripper, cfg: Any) -> None:
-        bad = [k for k in ("pad_friction", "coupling_force", "speed") if not float(cfg[k]) > 0]
+        bad = [k for k in ("pad_friction", "coupling_force", "speed", "stall_speed", "settle_time") if not float(cfg[k]) > 0]
         bad += [] if float(cfg.pad_patch_radius) >= 0 else ["pad_patch_radius"]
         bad += [] if 0 < float(cfg.contact_fraction) < 1 else ["contact_fraction"]
         if bad:
             raise ConfigError(f"cell recipe gripper: {', '.join(f'{k}={cfg[k]}' for k in bad)} out of range "
-                              "(friction, coupling force and speed > 0, pad_patch_radius >= 0, contact_fraction in (0, 1))")
+                              "(friction, coupling force, speed, stall_speed and settle_time > 0, pad_patch_radius >= 0, contact_fraction in (0, 1))")
         self.world, self.robot, self.model, self.cfg = world, robot, model, cfg
         self.closed = False
         self.squeeze = 0.0  # N per pad, applied as the motor's force while the fingers hold a part

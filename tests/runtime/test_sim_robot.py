@@ -234,7 +234,7 @@ def test_a_part_held_by_a_thin_rim_neither_drifts_nor_swings(recipe, part_b):
 
 
 @pytest.mark.parametrize("bad", ["cell.gripper.pad_patch_radius=-0.001", "cell.gripper.coupling_force=0",
-                                 "cell.gripper.contact_fraction=1.0",
+                                 "cell.gripper.contact_fraction=1.0", "cell.gripper.stall_speed=0", "cell.gripper.settle_time=-0.05",
                                  "cell.robot.stop_window=0", "cell.physics.wake_force=-1"])
 def test_out_of_range_gripper_and_stop_settings_are_refused(tmp_path, part_a, bad):
     from pickalo.runtime.errors import ConfigError
