@@ -55,8 +55,9 @@ save_scenes: none        # none | early_exits: each frame that gave no pick leav
 
 verify:                  # gripper checks from its encoders (paper: epsilon = 0.1 mm)
   empty_width: 0.0001    # m: fingers closer than this after closing (or after a carried motion) hold nothing
-  slip_speed: 0.04       # m/s: fingers closing faster than this during the lift: the part slips or fell. (The transport
-                         #   has only the position check: there 15 of 21 such "slips" in a 30-minute run delivered the part.)
+  slip_speed: 0.04       # m/s: fingers closing faster than this during a lift the transport waits for: the part slips or
+                         #   fell. (The transport, and a lift blended into it, have only the position check: there 15 of 21
+                         #   such "slips" in a 30-minute run delivered the part.)
                          #   The paper's 0.1 mm/s is a stalled real motor; the simulated contacts give a little
                          #   while the arm accelerates (held parts measured up to 15 mm/s over 0.1 s, lost
                          #   ones 110-390 mm/s), so the sim cell needs this; a real cell sets its own.

@@ -8,8 +8,8 @@ One iteration, the robot at rest at a viewpoint with an empty gripper:
 3. execute open-loop: to the pre-grasp (the fingers opening on the way), straight approach, close; position check (empty
    grasp); lift with the velocity check (slip), transport with the position check (the part
    fell): where the plan has it, lift and transport are one blended motion (the carry, no stop at the
-   lift's top), its lift's stretch of the encoder trace checked once it ends; release over the tray;
-   move to the next viewpoint, where the next iteration acquires;
+   lift's top), with the position check only, over the tray (no velocity verdict could stop it any more);
+   release over the tray; move to the next viewpoint, where the next iteration acquires;
 4. on a failed check: retract (the lift; a carry has reached the tray: released there), open, go to the
    next viewpoint, tell the pose buffer; with no feasible grasp in the top fraction: an early exit, next viewpoint.
 
@@ -449,24 +449,23 @@ class PickLoop:
             outcome, reason = "empty", f"the fingers closed to {w * 1e3:.2f} mm: nothing between them"
         carried_from = self.robot.now()
         carry = plan.get("carry") if outcome == "picked" else None
-        if carry is not None:  # lift and transport blended, one motion: its lift's stretch of the trace checked after it
-            self.move(carry, rec)
-            lifted = carried_from + dict(carry.marks)["lift"]
-        else:
-            self.move(plan.phase("lift"), rec)  # after an empty grasp: the retreat out of the bin
-            lifted = self.robot.now()
-        if outcome == "picked":  # the paper's velocity check, in the lift
-            trace = self.gripper.trace(carried_from)
-            slip, rec["finger_speed_max"] = verify.while_carrying(trace[trace[:, 0] <= lifted])
+        # Lift and transport blended into one motion (the carry) end over the tray, where only the position check
+        # can still change anything: the velocity check's verdict on the lift's stretch would come after the fact, and
+        # a part that turned in the pads there (the fingers close fast, then stall on it again) arrives all the same
+        self.move(carry if carry is not None else plan.phase("lift"), rec)  # after an empty grasp: the retreat
+        if outcome == "picked" and carry is None:  # the paper's velocity check, in a lift the transport waits for
+            slip, rec["finger_speed_max"] = verify.while_carrying(self.gripper.trace(carried_from))
             if slip:
                 outcome, reason = slip, f"the fingers moved at {rec['finger_speed_max'] * 1e3:.2f} mm/s during the lift"
-        if outcome == "picked":  # the transport: a part turning in the pads arrives all the same; a lost one shuts them
+        if outcome == "picked":  # over the tray: a part that turned in the pads arrives all the same; a lost one shut them
             if carry is None:
                 self.move(plan.phase("to_place"), rec)
-                trace = self.gripper.trace(carried_from)
+            trace = self.gripper.trace(carried_from)
             rec["finger_speed_max"] = verify.while_carrying(trace)[1]
+            rec["width_placed"] = self.gripper.width()  # over the tray
             if verify.lost(trace):
-                outcome, reason = "slip", f"the fingers closed to {trace[-1, 1] * 1e3:.2f} mm during the transport: the part fell"
+                where = "transport" if carry is None else "carry"
+                outcome, reason = "slip", f"the fingers closed to {trace[-1, 1] * 1e3:.2f} mm during the {where}: the part fell"
         self.phase = "release"
         t = self.clock()
         wide = max(self.gripper.width(), plan.width) + self.cfg.release_margin

@@ -4,7 +4,7 @@ Open-loop execution gets one cheap, proprioceptive check per phase:
 
 - position check, after the close command: fingers closer than `empty_width` closed on
   nothing (an empty grasp);
-- velocity check, during the lift (as the paper): under force control the
+- velocity check, during a lift the transport waits for (as the paper): under force control the
   fingers stall on a held part, so a finger speed above `slip_speed` means they are still
   closing: the part slipped or fell out. The speed is the closing speed averaged over
   `slip_window` seconds (the encoder's width change over that time): a contact solver's
@@ -14,10 +14,12 @@ Open-loop execution gets one cheap, proprioceptive check per phase:
   by up to 6 mm for part B held by its 5 mm flange rim, and they follow it back: in the
   simulated bin 12 of 14 such "slips" delivered their part). The position check is repeated
   at the end of each carried motion: fingers closed to `empty_width` hold nothing any more;
-- position check only, for the transport: there a part that turns or shifts in the pads under
-  the arm's accelerations makes the fingers close fast and stall again on it, and it arrives
-  (a 30-minute simulated run: 15 of 21 such transport "slips" delivered their part to the tray).
-  A part that falls out leaves the fingers closed: `lost`.
+- position check only, for the transport, and for a lift blended into it (the carry, which ends over
+  the tray before any verdict on its lift could stop it): there a part that turns or shifts in the
+  pads under the arm's accelerations makes the fingers close fast and stall again on it, and it
+  arrives (a 30-minute simulated run: 15 of 21 such transport "slips" delivered their part to the
+  tray; in the blended lift, 3 of 7 in 14 minutes, at 114-138 mm/s). A part that falls out leaves
+  the fingers closed: `lost`.
 
 Both read only `Gripper.width()` and `Gripper.trace()`: the same on the real gripper.
 """

@@ -36,6 +36,7 @@ CLOSE_S, OPEN_S = 0.4, 0.3  # s the scripted gripper takes (it opens twice a pic
 # arm moves to the pre-grasp, and to release)
 WIDTH = 0.024  # m, the scripted part
 TRANSPORT_EVENT_S = 0.5  # s after the close: past the lift (~0.25 s), within the transport
+LIFT_EVENT_S = 0.1  # s after the close: within the lift
 PRE, GRASP, PLACE = HOME + [0.3, 0.2, 0.1, 0, 0, 0.5], HOME + [0.3, 0.35, 0.05, 0, 0, 0.5], HOME + [-1.2, 0, 0, 0, 0, 0]
 VIEWS = [Viewpoint(i, np.eye(4), HOME + [0.15 * (i - 2), 0.0, 0.0, 0.0, 0.0, 0.0]) for i in range(5)]
 
@@ -122,14 +123,15 @@ class Robot:
 
 class Gripper:
     """Closes on the scripted part unless the attempt's script says `empty`; `slip` makes the fingers creep;
-    `turns` and `falls` act TRANSPORT_EVENT_S after the close (in the transport): the part turns in the pads
-    (the fingers snap 6 mm closer and hold it) or falls out (they shut)."""
+    `turns` and `falls` act TRANSPORT_EVENT_S after the close (in the transport), `jolts` and `drops` LIFT_EVENT_S
+    after it (in the lift): the part turns in the pads (the fingers snap 6 mm closer and hold it) or falls out
+    (they shut)."""
 
     def __init__(self, clock: Clock, script: list[str]) -> None:
         self.clock, self.script, self.closes = clock, list(script), 0
         self.w, self.v = 0.085, 0.0
         self.ready = 0.0  # clock time the fingers reach their last commanded width
-        self.t_closed, self.event = 0.0, None
+        self.t_closed, self.event = 0.0, None  # event: (s after the close, the width from then on)
 
     def open(self, width: float | None = None, wait: bool = True) -> None:
         """Takes OPEN_S; without waiting the fingers move while the clock runs on (the arm moves)."""
@@ -146,11 +148,12 @@ class Gripper:
         self.clock.t += CLOSE_S
         self.t_closed = self.clock.t
         self.w, self.v = (0.0, 0.0) if what == "empty" else (WIDTH, 0.02 if what == "slip" else 0.0)
-        self.event = {"turns": WIDTH - 0.006, "falls": 0.0}.get(what)  # the width after the transport's event
+        self.event = {"turns": (TRANSPORT_EVENT_S, WIDTH - 0.006), "falls": (TRANSPORT_EVENT_S, 0.0),
+                      "jolts": (LIFT_EVENT_S, WIDTH - 0.006), "drops": (LIFT_EVENT_S, 0.0)}.get(what)
 
     def _at(self, t: float) -> float:
-        if self.event is not None and self.w > 0 and t >= self.t_closed + TRANSPORT_EVENT_S:
-            return self.event
+        if self.event is not None and self.w > 0 and t >= self.t_closed + self.event[0]:
+            return self.event[1]
         return max(0.0, self.w - self.v * (t - self.t_closed)) if self.v else self.w
 
     def width(self) -> float:
@@ -207,6 +210,7 @@ class Step:
     stale: set[int] = field(default_factory=set)  # rechecks (1-based count) that refute their pick, nothing feasible ...
     again: set[int] = field(default_factory=set)  # ... or planned again in the recheck's frame
     recheck_cost: float = 0.0  # timer seconds a recheck costs
+    carry: bool = False  # plans blend the lift into the transport (one motion, as the planner's where it is free)
     jobs: list[Job] = field(default_factory=list)
     frames: int = 0
     rechecks: int = 0
@@ -234,9 +238,13 @@ class Step:
     def pick(self, job: Job) -> Pick:
         """The pick from job.q_start; each job's target (track id: its seq) lies 1 m from the last one's, their
         centroids at the same place."""
+        lift, to_place = motion("lift", GRASP, PRE), motion("to_place", PRE, PLACE)
+        if self.carry:
+            W = np.stack([GRASP, PRE, PLACE])
+            d = timing.duration(W, VMAX, AMAX, 1.0)
+            to_place = Motion("carry", W, 1.0, d, (("lift", lift.duration), ("to_place", d)))
         plan = PickPlan(0, job.seq, "g001", 0.9, np.eye(4), WIDTH, WIDTH + 0.004, np.eye(4), (
-            motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5),
-            motion("lift", GRASP, PRE), motion("to_place", PRE, PLACE)))
+            motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5), lift, to_place))
         return Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
                     (Target(job.seq, transform(t=(float(job.seq), 0.0, 0.0)), 0.8),), np.zeros(3), np.zeros((0, 3)))
 

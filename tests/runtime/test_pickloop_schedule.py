@@ -23,10 +23,10 @@ import scripted_cell as sc  # noqa: E402
 
 
 def run(tmp_path, masked, cost, script=(), minutes=1.0, fail_on=None, early=(), robot_kw=None, camera_fail=(),
-        unreachable=(), stale=(), again=(), recheck_cost=0.0, **cfg):
+        unreachable=(), stale=(), again=(), recheck_cost=0.0, carry=False, **cfg):
     clock, timer = sc.Clock(), sc.FakeTimer()
     robot, gripper, camera = sc.Robot(clock, **(robot_kw or {})), sc.Gripper(clock, list(script)), sc.Camera(set(camera_fail))
-    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable), set(stale), set(again), recheck_cost)
+    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable), set(stale), set(again), recheck_cost, carry)
     log = RunLog(tmp_path / "run")
     loop = PickLoop(camera, robot, gripper, sc.Views(), Worker(step, timer), log, sc.config(masked, minutes, **cfg))
     summary = loop.run()
@@ -117,6 +117,21 @@ def test_in_the_transport_a_part_that_turns_in_the_pads_is_carried_and_a_lost_on
     assert att[0]["finger_speed_max"] > 0.04 and att[0]["width_closed"] == pytest.approx(sc.WIDTH)
     assert "closed to 0.00 mm during the transport" in att[1]["reason"]
     assert "release" in att[1]["phases"] and "to_view" in att[1]["phases"]  # carried to the end: the tray, then on
+
+
+def test_a_carry_is_judged_over_the_tray_a_part_that_turned_in_its_lift_arrives_and_a_lost_one_is_a_slip(tmp_path):
+    """A lift blended into the transport ends over the tray, where only the position check can still change anything:
+    fingers that snapped 6 mm closer in the lift and stalled on the part again (it turned: fast, a slip to the
+    velocity check) deliver it; fingers that shut in the lift lost it."""
+    s, rec, robot, step = run(tmp_path, True, 1.0, script=["jolts", "drops", "held"], carry=True)
+    att = attempts(rec)
+    ph = att[0]["phases"]
+    assert ph["lift"][1] == ph["to_place"][0] and ph["lift"][1] - ph["close"][1] > sc.LIFT_EVENT_S  # one motion
+    assert [r["outcome"] for r in att[:3]] == ["picked", "slip", "picked"]
+    assert att[0]["finger_speed_max"] > 0.04 and att[0]["width_placed"] == pytest.approx(sc.WIDTH - 0.006)
+    assert "closed to 0.00 mm during the carry" in att[1]["reason"] and att[1]["width_placed"] == 0.0
+    assert "release" in att[1]["phases"] and "to_view" in att[1]["phases"]  # at the tray already, then on
+    assert s["sr"] == pytest.approx((len(att) - 1) / len(att))
 
 
 @pytest.mark.parametrize("masked", [False, True])

@@ -149,7 +149,7 @@ def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_pat
     assert "to_place" not in att[0]["phases"] and "lift" in att[0]["phases"]  # retracted straight up, not carried
 
 
-def test_a_slipping_grasp_is_caught_by_the_velocity_check(bundle_b, cache, tmp_path):
+def test_a_part_that_slips_out_in_the_lift_is_caught_over_the_tray(bundle_b, cache, tmp_path):
     state = {}
 
     def let_it_slip(run):
@@ -173,9 +173,9 @@ def test_a_slipping_grasp_is_caught_by_the_velocity_check(bundle_b, cache, tmp_p
     s, rec, _, _ = run_loop(recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=3"), let_it_slip, first_attempt_only())
     att = [r for r in rec if r["kind"] == "attempt"]
     assert state.get("done") and att[0]["outcome"] == "slip"
-    # Caught in the lift's stretch of the carry (lift and transport are one blended motion, checked after it: the arm
-    # went on to the tray with empty fingers, and from there to the next viewpoint)
-    assert "during the lift" in att[0]["reason"]
+    # Lift and transport are one blended motion (the carry): the arm went on to the tray with empty fingers, found
+    # shut there, and from there to the next viewpoint
+    assert "closed to 0.00 mm during the carry" in att[0]["reason"] and att[0]["width_placed"] < 1e-4
     ph = att[0]["phases"]
     assert ph["lift"][1] == ph["to_place"][0] < ph["to_place"][1] <= ph["release"][0]
 
