@@ -118,5 +118,6 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
     for outcome, e in (s.get("truth") or {}).items():
         console.print(f"  {outcome}: {e['n']} attempts, target pose error median {e['te_mm_p50']:.1f} mm / {e['re_deg_p50']:.1f} deg "
                       f"(90%: {e['te_mm_p90']:.1f} mm) against the simulator; {e.get('left_bin', 0)} of their parts left the bin, "
-                      f"{e.get('on_tray', 0)} onto the tray")
+                      f"{e.get('on_tray', 0)} onto the tray" + (f"; {e['other_to_tray']} brought another part to the tray"
+                                                                if e.get("other_to_tray") else ""))
     console.print(f"{out}/: {RUNLOG}, {SUMMARY}, run.yaml, report.png   (pickalo report {out} ... compares runs)")

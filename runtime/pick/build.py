@@ -68,10 +68,11 @@ class Run:
         return {"part": int(ids[k]), "te_mm": te * 1e3, "re_deg": float(np.degrees(re)),
                 "awake": self.sim.world.awake_count()}  # parts the physics moves (its cost per step)
 
-    def landed(self, part: int) -> str | None:
-        """Simulation only, for the reader of the log: where part `part` went once out of the bin ("tray", "table"),
-        or None: still in it. A pick the encoders called a slip may have delivered its part, a "picked" one dropped it."""
-        return None if self.sim is None else self.sim.world.landed.get(part)
+    def landed(self) -> dict[int, str]:
+        """Simulation only, for the reader of the log: every part out of the bin so far and where it went ("tray",
+        "table"). A pick the encoders called a slip may have delivered its part, a "picked" one dropped it or
+        delivered a neighbour instead."""
+        return {} if self.sim is None else dict(self.sim.world.landed)
 
     def worker(self) -> Worker:
         return Worker(self.pipeline, self.timer)

@@ -147,13 +147,14 @@ class PickLoop:
                  cfg: LoopConfig, status: Callable[[dict[str, Any]], None] | None = None,
                  wall: Callable[[], float] = time.monotonic, info: dict[str, Any] | None = None,
                  truth: Callable[[F64], dict[str, Any] | None] | None = None,
-                 landed: Callable[[int], str | None] | None = None) -> None:
+                 landed: Callable[[], dict[int, str]] | None = None) -> None:
         self.camera, self.robot, self.gripper, self.views = camera, robot, gripper, views
         self.worker, self.log, self.cfg, self.wall = worker, log, cfg, wall
         self.status = status or (lambda s: None)
         self.info = info or {}  # the run's settings, for the start record
         self.truth = truth  # simulation: the pick pose's error against the simulator, logged, never used
-        self.landed = landed  # simulation: where that part is after the attempt (tray, table, None: the bin), logged, never used
+        self.landed = landed  # simulation: the parts out of the bin and where they went (tray, table), logged, never used
+        self.out_of_bin: set[int] = set()  # those already logged with an attempt
         self.pending: tuple[Pick, Job, JobResult, float] | None = None  # a planned pick, its job, result and wait
         self.here: Viewpoint | None = None  # the viewpoint the robot stands at (None: elsewhere)
         self.outcomes: list[tuple[int, str]] = []  # for the pose buffer, sent with the next job
@@ -424,9 +425,13 @@ class PickLoop:
 
     def finish(self, rec: dict[str, Any], track: int) -> None:
         self.outcomes.append((track, "picked" if rec["outcome"] == "picked" else "grasp_failed"))
-        if self.landed is not None and "truth" in rec:  # what the encoders' verdict missed (a "slip" delivered)
-            landed = self.landed(rec["truth"]["part"])
-            rec["truth"].update(left_bin=landed is not None, landed=landed)
+        if self.landed is not None:  # what the encoders' verdict missed (a "slip" delivered, a neighbour picked instead)
+            out = self.landed()
+            new = sorted(set(out) - self.out_of_bin)
+            self.out_of_bin.update(new)
+            if "truth" in rec:
+                landed = out.get(rec["truth"]["part"])
+                rec["truth"].update(left_bin=landed is not None, landed=landed, to_tray=[p for p in new if out[p] == "tray"])
         self.write(rec)
 
     def play(self, pick: Pick, rec: dict[str, Any]) -> tuple[str, str | None]:

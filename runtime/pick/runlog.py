@@ -9,7 +9,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   score, outcome (`picked`, `empty`, `slip`, `collision`), failure reason; in simulation also
   `truth`: the target pose's error against the simulator's part nearest to it (te_mm, re_deg)
   and how many parts the physics simulates then (awake), and where that part is after the attempt
-  (left_bin; landed: tray, table, or null: the bin), for the reader (the loop never sees it);
+  (left_bin; landed: tray, table, or null: the bin) and which parts reached the tray since the attempt before
+  (to_tray: the target, or a neighbour the fingers took instead), for the reader (the loop never sees it);
   `touches` counts the contacts of robot links with other parts, `touched` names those links per phase and
   `touched_parts` those parts (`part:N`, the simulator's part N; the attempt's own target is `truth.part`);
   `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
@@ -220,8 +221,8 @@ def blockers(records: Sequence[dict[str, Any]]) -> dict[str, float]:
 
 
 def truth_by_outcome(attempts: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Simulated runs: median pose error (mm, deg) of the picks' targets against the simulator, and how many of
-    those parts left the bin, per outcome."""
+    """Simulated runs: median pose error (mm, deg) of the picks' targets against the simulator, how many of
+    those parts left the bin, and how many attempts brought another part to the tray (a neighbour), per outcome."""
     out = {}
     for outcome in sorted({r["outcome"] for r in attempts if "truth" in r}):
         rs = [r["truth"] for r in attempts if r["outcome"] == outcome and "truth" in r]
@@ -229,5 +230,6 @@ def truth_by_outcome(attempts: Sequence[dict[str, Any]]) -> dict[str, dict[str, 
                         "re_deg_p50": percentile([g["re_deg"] for g in rs], 50),
                         "te_mm_p90": percentile([g["te_mm"] for g in rs], 90),
                         "left_bin": sum(bool(g.get("left_bin")) for g in rs),
-                        "on_tray": sum(g.get("landed") == "tray" for g in rs)}
+                        "on_tray": sum(g.get("landed") == "tray" for g in rs),
+                        "other_to_tray": sum(any(p != g["part"] for p in g.get("to_tray", ())) for g in rs)}
     return out

@@ -69,14 +69,17 @@ def test_plan_failures_are_pooled_over_attempts_and_early_exits():
 
 def test_simulated_attempts_summarise_their_pose_error_per_outcome():
     rs = records()
-    errors = iter([(0.5, 1.0, "tray"), (6.0, 9.0, None), (1.5, 2.0, "table"), (0.7, 0.5, None), (1.0, 3.0, "tray")])
+    errors = iter([(0.5, 1.0, "tray", [1]), (6.0, 9.0, None, []), (1.5, 2.0, "table", []), (0.7, 0.5, None, [2]),
+                   (1.0, 3.0, "tray", [1])])
     for r in rs:
         if r["kind"] == "attempt":
-            te, re, landed = next(errors)
-            r["truth"] = {"part": 1, "te_mm": te, "re_deg": re, "left_bin": landed is not None, "landed": landed}
+            te, re, landed, to_tray = next(errors)
+            r["truth"] = {"part": 1, "te_mm": te, "re_deg": re, "left_bin": landed is not None, "landed": landed, "to_tray": to_tray}
     t = summary(rs, 1.0, 60.0)["truth"]
-    assert t["empty"] == {"n": 1, "te_mm_p50": 6.0, "re_deg_p50": 9.0, "te_mm_p90": 6.0, "left_bin": 0, "on_tray": 0}
+    assert t["empty"] == {"n": 1, "te_mm_p50": 6.0, "re_deg_p50": 9.0, "te_mm_p90": 6.0, "left_bin": 0, "on_tray": 0,
+                          "other_to_tray": 0}
     assert t["picked"]["left_bin"] == 3 and t["picked"]["on_tray"] == 2  # one "picked" part is still in the bin, one fell on the table
+    assert t["picked"]["other_to_tray"] == 1  # the one still in the bin: the fingers took part 2 instead
     assert t["picked"]["n"] == 4 and t["picked"]["te_mm_p50"] == pytest.approx(np.median([0.5, 1.5, 0.7, 1.0]))
     assert summary(records(), 1.0, 60.0)["truth"] == {}  # a real cell's log has none
 

@@ -119,6 +119,9 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     # Which parts each phase's links brushed: the phases that touched any, each naming the simulator's parts.
     assert all(set(r.get("touched", {})) == set(r.get("touched_parts", {})) for r in att)
     assert all(p.startswith("part:") and int(p[5:]) >= 0 for r in att for ps in r.get("touched_parts", {}).values() for p in ps)
+    # Each part on the tray is logged once, with the attempt that brought it: the target or a neighbour.
+    to_tray = [p for r in att for p in r["truth"]["to_tray"]]
+    assert len(to_tray) == len(set(to_tray)) and set(to_tray) >= {r["truth"]["part"] for r in att if r["truth"]["landed"] == "tray"}
     assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it ...
     assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
 
