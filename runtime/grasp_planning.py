@@ -290,7 +290,10 @@ class GraspPlanner:
         world = CollisionWorld.from_recipe(kin, gripper, (mesh.vertices, mesh.faces), g, robot["home"])
         static, T_world_bin, rim_z = cell_geometry(cell)
         world.set_scene(static)
-        cand = Candidates.from_bundle(bundle, math.radians(float(to_plain(planning)["ranking"]["symmetry_step_deg"])))
+        step = float(to_plain(planning)["ranking"]["symmetry_step_deg"])
+        if not 0 < step <= 360:
+            raise ConfigError(f"ranking.symmetry_step_deg must be in (0, 360] degrees, got {step}")
+        cand = Candidates.from_bundle(bundle, math.radians(step))
         return cls(kin, world, gripper, cand, np.asarray(bundle.part["centroid"], dtype=np.float64), T_world_bin, rim_z,
                    cls.place_pose(planning), planning, np.asarray(robot["speed"], dtype=np.float64),
                    np.asarray(robot["acceleration"], dtype=np.float64))

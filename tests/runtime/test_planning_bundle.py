@@ -34,3 +34,16 @@ def test_a_bundles_grasps_plan_a_pick_of_part_b(sample_parts, bundle_factory):
     assert plan.width == pytest.approx(db.width[list(db.ids).index(plan.grasp_id)])
     np.testing.assert_allclose(planner.kin.fk(plan.phase("approach").end), plan.T_world_tcp, atol=1e-3)
     assert plan.duration > 0 and stats.cpu_planning > 0
+
+
+@pytest.mark.parametrize("step", [0.0, -12.0, 400.0])
+def test_a_symmetry_step_outside_a_turn_is_a_config_error(sample_parts, bundle_factory, step):
+    from omegaconf import OmegaConf
+
+    from pickalo.runtime.errors import ConfigError
+
+    bundle = bundle_factory(sample_parts["part_b"], ["stages=[ingest,symmetry,grasps]"])
+    planning, robot, cell = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"symmetry_step_deg": step}})
+    with pytest.raises(ConfigError, match="symmetry_step_deg must be in"):
+        GraspPlanner.from_recipes(bundle, planning, robot, cell, Gripper.load("robotiq_2f85"))
