@@ -20,6 +20,7 @@ fingers (`allow`); a grasped part rides with the gripper (`hold`).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -43,6 +44,17 @@ BATCHED = ("static", "voxels")  # the categories whose pairs do not depend on th
 LINK, FINGER, BODY, CORRIDOR, HELD = range(5)
 _FAR = pin.SE3(np.eye(3), np.array([0.0, 0.0, -1.0e3]))  # where unused target slots wait
 _NONE = np.zeros(0, dtype=int)
+
+
+def _exact(requests: Iterable[coal.CollisionRequest]) -> None:
+    """Turn off the GJK warm start pinocchio enables on every pair's request. With it, coal 3.0.3 read a gripper body
+    35 mm deep in a bin wall as free once an unrelated box-box query had run earlier in the process
+    (test_planning_collision.py); without it the planning bench's plans and times are the same."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the flag is deprecated, and still read by coal 3.0
+        for r in requests:
+            r.enable_cached_gjk_guess = False
+            r.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
 
 
 def cell_geometry(cell: Any) -> tuple[list[StaticBox], F64, float]:
@@ -148,6 +160,7 @@ class _View:
         self.category, self.first = category, first
         self.geom, self.model = gm, body.model
         self.data = pin.GeometryData(gm)
+        _exact(self.data.collisionRequests)
         keep = body.carry_clearance - (body.static_clearance if category == "static" else 0.0)  # boxes grown by it
         for k in np.flatnonzero(self.kind == HELD):  # a carried part keeps its clearance from what it passes
             self.data.collisionRequests[int(k)].security_margin = keep
@@ -329,6 +342,7 @@ class CollisionWorld:
         for a, b in pairs:
             gm.addCollisionPair(pin.CollisionPair(a, b))
         gd = pin.GeometryData(gm)
+        _exact(gd.collisionRequests)
         q = np.zeros(6) if home is None else np.asarray(home, dtype=np.float64)
         pin.computeCollisions(self.kin.model, self._arm.data, gm, gd, q, False)
         return [p for p, res in zip(pairs, gd.collisionResults) if not res.isCollision()]
@@ -431,6 +445,7 @@ class CollisionWorld:
                     if pool is None:
                         pool = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._free.model, v.geom, 1)
                         requests = pool.getGeometryData(0).collisionRequests
+                        _exact(requests)
                         for k, r in enumerate(v.data.collisionRequests):  # the pairs' security margins (part_clearance)
                             requests[k].security_margin = r.security_margin
                     else:

@@ -16,12 +16,11 @@ ik:                        # damped least squares on the flange (runtime/kinemat
 ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_height (paper, Grasp Ranking)
   weights: {align: 0.4, yaw: 0.15, conf: 0.25, height: 0.2}
   top_fraction: 0.18       # only the best 18% of the ranked candidates are checked
-  symmetry_step_deg: 24    # continuous symmetry axes are instantiated this finely: the grasp database's own resolution
+  symmetry_step_deg: 12    # continuous symmetry axes are instantiated this finely: the grasp database's own resolution
                            #   (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg). 12 deg found grasps in a
                            #   sinking heap's late views: part B, full bin, 30 simulated minutes (s20_sym12): early exits
                            #   9.5 -> 2.7 %, 788 -> 899 MPPH (that run also had the sim gripper's stall fix and the carry's
-                           #   verdict), planning CPU p95 119 -> 223 ms. Not the default yet: with it, a planning test sees
-                           #   coal miss a wall contact after the grasps stage's coal.collide ran in the same process (issue 8)
+                           #   verdict), planning CPU p95 119 -> 223 ms
   chunk: 64                # candidates sorted and screened (static cell, voxels: one batch each) at a time, best first ...
   chunk_max: 512           # ... each chunk twice the last up to this: a plan tries ~2500 candidates in a crowded bin, and
                            #   each chunk costs ~0.5 ms whatever its size (one batch per opening and category; an

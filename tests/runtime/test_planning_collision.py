@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -13,6 +18,8 @@ from pickalo.runtime.geometry import axis_angle, transform
 from pickalo.runtime.scene import StaticBox
 
 from planning_cell import make_cell, recipes
+
+HERE = Path(__file__).parent
 
 
 @pytest.fixture(scope="module")
@@ -205,3 +212,33 @@ def test_the_gripper_keeps_the_part_clearance_from_targets_and_voxels(cell):
         assert w.gripper_batch(T[None], np.array([opening]))[0] == (1 if hits else -1), gap  # the batch keeps it too
     with pytest.raises(ConfigError, match="part_clearance"):
         CollisionWorld(cell.kin, cell.gripper, part_clearance=-0.001)
+
+
+def test_the_static_check_does_not_depend_on_what_coal_was_asked_before():
+    """pinocchio warm-starts GJK from each pair's previous answer. With coal 3.0.3 that read a gripper body 35 mm deep
+    in a bin wall as free, once coal had collided two boxes earlier in the process (the grasps stage does): the
+    wall-buried scene of test_planning_ranking then lost a blocker. A fresh interpreter makes that query first, then
+    plans the scene at 12 deg: every sampled candidate is blocked by the static cell (31 of 32 with the warm start)."""
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(HERE)!r})
+        import coal, numpy as np
+        box, I = coal.Box(0.1, 0.1, 0.1), coal.Transform3s(np.eye(3), np.zeros(3))
+        coal.collide(box, I, box, I, coal.CollisionRequest(), coal.CollisionResult())
+        from omegaconf import OmegaConf
+        from pickalo.runtime.geometry import transform
+        from planning_cell import make_cell, recipes, scene
+        planning, _, _ = recipes()
+        planning = OmegaConf.merge(planning, {{"ranking": {{"symmetry_step_deg": 12, "top_fraction": 0.18,
+                                    "weights": {{"align": 0.1, "yaw": 0.0, "conf": 0.5, "height": 0.4}}}}}})
+        cell = make_cell(planning)
+        walls = [b for b in cell.static if b.name.startswith("bin_wall_x")]
+        buried = [transform(t=(walls[i % 2].T_world_box @ transform(t=(0, 0.06 * (i - 2), 0.02)))[:3, 3]) for i in range(5)]
+        free = cell.T_world_bin @ transform(t=(0, 0, 0.0225))
+        plan, stats = cell.planner.plan(scene(np.stack([*buried, free]), [1.0] * 5 + [0.0], cell.static), cell.home)
+        print(plan is None, stats.blockers["sampled"], stats.blockers["static"])
+    """)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    none, sampled, static = p.stdout.split()[-3:]
+    assert none == "True" and int(sampled) > 0 and static == sampled, p.stdout
