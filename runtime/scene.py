@@ -146,6 +146,8 @@ class SceneBuilder:
             raise ConfigError(f"perception recipe scene.cube is a side (m) in (0, scene.voxel = {cfg.voxel}], got {cfg.cube}")
         if int(cfg.fill_radius) < 0:
             raise ConfigError(f"perception recipe scene.fill_radius is pixels >= 0, got {cfg.fill_radius}")
+        if not float(cfg.carry_free_space) > 0:
+            raise ConfigError(f"perception recipe scene.carry_free_space is a distance (m) > 0, got {cfg.carry_free_space}")
         self.model, self.cfg = model, cfg
         pts, _ = model.surface_samples(6000, seed=7)
         self._tree = cKDTree(pts)
@@ -210,28 +212,66 @@ class SceneBuilder:
             done[idx[np.isfinite(d)]] = True
         return done
 
+    def carried(self, voxels: F64, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
+                static: Sequence[StaticBox], away: F64, radius: float) -> F64:
+        """The earlier view's voxel centres this view does not contradict: not seen through (its depth at their pixel
+        more than `carry_free_space` behind them), not explained by a target or the static cell, not within `radius`
+        of a centre in `away` (parts picked or grasped since: their neighbours may have moved). Hidden here or out of
+        this view, they stay: from one view a finger's way beside a part is often out of sight."""
+        v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
+        if not len(v):
+            return v
+        P = _transform(inverse(T_world_cam), v)
+        z = P[:, 2]
+        front = z > 1e-6
+        uv = np.full((len(v), 2), -1, np.int64)
+        uv[front] = np.round(P[front, :2] / z[front, None] @ K[:2, :2].T + K[:2, 2]).astype(np.int64)
+        h, w = depth.shape
+        inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        seen = np.zeros(len(v))
+        seen[inside] = depth[uv[inside, 1], uv[inside, 0]]
+        keep = ~(seen > z + float(self.cfg.carry_free_space))  # no depth, or a surface at or in front of it
+        a = np.asarray(away, dtype=np.float64).reshape(-1, 3)
+        if len(a):
+            keep &= np.isinf(cKDTree(a).query(v, distance_upper_bound=radius)[0])
+        keep[keep] = ~self.explained(v[keep], targets, static)
+        return v[keep]
+
     def build(
         self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target], static: Sequence[StaticBox],
         fill: NDArray[np.bool_] | None = None, occupied: F64 | None = None,
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
+        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), T_world_cam, targets, static, occupied)
+
+    def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
+                static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:
+        """The centres of the occupied cubes this view's depth shows (what neither a target nor the static cell explains)."""
         res, cube = float(self.cfg.voxel), float(self.cfg.cube)
         if fill is not None:
             depth = fill_within(depth, fill, int(self.cfg.fill_radius))
         P = self.world_points(depth, K, T_world_cam)
         rest = P[~self.explained(P, targets, static)]
         cells = np.floor(rest / res).astype(np.int64)
-        solid = np.zeros((0, 3), np.int64)  # occupied cubes (side `cube`), as integer grid cells
-        if len(cells):
-            lo = cells.min(axis=0)
-            span = cells.max(axis=0) - lo + 1
-            flat = np.ravel_multi_index((cells - lo).T, span)  # one int per voxel: a fast 1-D unique
-            _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-            means = np.stack([np.bincount(inv, rest[:, i]) for i in range(3)], axis=1) / counts[:, None]
-            # a voxel's points averaged: the surface within the depth noise / sqrt(n), not the voxel's whole extent
-            solid = np.floor(means[counts >= self.cfg.min_points_per_voxel] / cube).astype(np.int64)
-        if occupied is not None and len(occupied):  # known, not measured: no noise to filter
+        if not len(cells):
+            return np.zeros((0, 3))
+        lo = cells.min(axis=0)
+        span = cells.max(axis=0) - lo + 1
+        flat = np.ravel_multi_index((cells - lo).T, span)  # one int per voxel: a fast 1-D unique
+        _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        means = np.stack([np.bincount(inv, rest[:, i]) for i in range(3)], axis=1) / counts[:, None]
+        # a voxel's points averaged: the surface within the depth noise / sqrt(n), not the voxel's whole extent
+        solid = np.floor(means[counts >= self.cfg.min_points_per_voxel] / cube).astype(np.int64)
+        return (np.unique(solid, axis=0) + 0.5) * cube
+
+    def assemble(self, measured: F64, T_world_cam: F64, targets: Sequence[Target], static: Sequence[StaticBox],
+                 occupied: F64 | None = None) -> Scene:
+        """The scene of a view's measured cube centres and the points known occupied (`occupied`, no noise to filter),
+        each cube carried `behind` along its camera ray, as one octree."""
+        cube = float(self.cfg.cube)
+        solid = np.floor(np.asarray(measured, dtype=np.float64).reshape(-1, 3) / cube).astype(np.int64)
+        if occupied is not None and len(occupied):
             solid = np.vstack([solid, np.floor(np.asarray(occupied) / cube).astype(np.int64)])
         centres = (np.unique(solid, axis=0) + 0.5) * cube
         if float(self.cfg.behind) > 0 and len(centres):

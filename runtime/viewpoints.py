@@ -8,6 +8,7 @@ is kept if the wrist camera can reach it (IK of the `cam` frame through the hand
 transform) without collision, at the roll whose joints are nearest the reference
 configuration. `next()` hands them out farthest-first: each is the one farthest from every
 viewpoint used so far, so consecutive acquisitions see the bin from far-apart directions.
+With `follow_heap`, the cap's centre rises to the heap's top over the bin centre and sinks with it.
 """
 
 from __future__ import annotations
@@ -57,49 +58,73 @@ def look_at(eye: F64, target: F64, x_hint: F64, roll: float) -> F64:
 
 
 class Viewpoints:
-    """Reachable, collision-free camera poses over the bin, handed out farthest-first."""
+    """Reachable, collision-free camera poses over the bin, handed out farthest-first.
+
+    With `follow_heap` the cap's centre is the heap's top over the bin centre (`follow`, in `follow_step` levels): a
+    sinking heap stays at the working distance from the camera. Each level's poses are solved once, when first used."""
 
     def __init__(self, kin: Kinematics, world: CollisionWorld, T_world_bin: F64, cfg: Any, q_ref: F64,
                  check: Iterable[str] = ("static",)):
         c = to_plain(cfg)
         try:
-            distance, n = float(c["working_distance"]), int(c["samples"])
-            tilt, rolls = math.radians(float(c["max_tilt_deg"])), [math.radians(float(r)) for r in c["rolls_deg"]]
+            self.distance, n = float(c["working_distance"]), int(c["samples"])
+            tilt, self._rolls = math.radians(float(c["max_tilt_deg"])), [math.radians(float(r)) for r in c["rolls_deg"]]
+            self.following, self.step = bool(c["follow_heap"]), float(c["follow_step"])
         except (KeyError, TypeError) as e:
             raise ConfigError(f"planning recipe section viewpoints lacks {e}; see recipes/planning/default.yaml") from e
-        T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
-        centre, x_bin = T_world_bin[:3, 3], T_world_bin[:3, 0]
-        q_ref = np.asarray(q_ref, dtype=np.float64)
-        self.all = []
-        for i, u in enumerate(cap_directions(n, tilt)):
-            best = None
-            for roll in rolls:
-                T = look_at(centre + distance * u, centre, x_bin, roll)
-                q = kin.ik(T, q_ref, frame="cam")
-                if q is None or world.robot_collides(q, check):
-                    continue
-                if best is None or np.max(np.abs(q - q_ref)) < np.max(np.abs(best.q - q_ref)):
-                    best = Viewpoint(i, T, q)
-            if best is not None:
-                self.all.append(best)
+        if not self.step > 0:
+            raise ConfigError(f"planning recipe viewpoints.follow_step is a height step (m) > 0, got {self.step}")
+        self._kin, self._world, self._check = kin, world, tuple(check)
+        self._T_bin, self._q_ref = np.asarray(T_world_bin, dtype=np.float64), np.asarray(q_ref, dtype=np.float64)
+        self._dirs = cap_directions(n, tilt)
+        self._levels: dict[int, list[Viewpoint]] = {}
+        self.level = 0  # the cap's centre: this many follow_steps over the bin's floor centre
+        self.all = self._at(0)
         if not self.all:
-            raise ConfigError(f"no camera pose at {distance} m over the bin is reachable and collision-free; "
+            raise ConfigError(f"no camera pose at {self.distance} m over the bin is reachable and collision-free; "
                                "check the cell layout and viewpoints.working_distance in the planning recipe")
-        self._pos = np.array([v.T_world_cam[:3, 3] for v in self.all])
-        self.used: list[int] = []  # positions in self.all, in the order handed out
+        self.used: list[int] = []  # cap indices (Viewpoint.index), in the order handed out
+
+    def _at(self, level: int) -> list[Viewpoint]:
+        """The viewpoints around the aim point `level` steps over the floor centre (solved once per level)."""
+        if level not in self._levels:
+            aim = self._T_bin[:3, 3] + self._T_bin[:3, 2] * (level * self.step)
+            out = []
+            for i, u in enumerate(self._dirs):
+                best = None
+                for roll in self._rolls:
+                    T = look_at(aim + self.distance * u, aim, self._T_bin[:3, 0], roll)
+                    q = self._kin.ik(T, self._q_ref, frame="cam")
+                    if q is None or self._world.robot_collides(q, self._check):
+                        continue
+                    if best is None or np.max(np.abs(q - self._q_ref)) < np.max(np.abs(best.q - self._q_ref)):
+                        best = Viewpoint(i, T, q)
+                if best is not None:
+                    out.append(best)
+            self._levels[level] = out
+        return self._levels[level]
+
+    def follow(self, height: float | None) -> None:
+        """Centre the cap on the heap's top, `height` m over the bin's floor (the last scene's; None: unknown), where
+        `follow_heap` is on and that level has viewpoints: later ones are handed out there."""
+        if not self.following or height is None:
+            return
+        level = max(0, int(math.floor(float(height) / self.step)))
+        if level != self.level and (views := self._at(level)):
+            self.all, self.level = views, level
 
     def __len__(self) -> int:
         return len(self.all)
 
     def next(self) -> Viewpoint:
         """The unused viewpoint farthest from all used ones (the topmost first); a new round when all are used."""
-        if len(self.used) >= len(self.all):
-            self.used = self.used[-1:]
+        fresh = [v for v in self.all if v.index not in self.used]
+        if not fresh:
+            self.used, fresh = self.used[-1:], [v for v in self.all if v.index not in self.used[-1:]] or self.all
         if not self.used:
-            k = 0  # the sample nearest the zenith comes first
+            v = fresh[0]  # the sample nearest the zenith comes first
         else:
-            d = np.linalg.norm(self._pos[:, None] - self._pos[self.used][None], axis=2).min(axis=1)
-            d[self.used] = -1.0
-            k = int(np.argmax(d))
-        self.used.append(k)
-        return self.all[k]
+            d = np.linalg.norm(self._dirs[[v.index for v in fresh]][:, None] - self._dirs[self.used][None], axis=2).min(axis=1)
+            v = fresh[int(np.argmax(d))]
+        self.used.append(v.index)
+        return v

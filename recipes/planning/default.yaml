@@ -97,7 +97,11 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched)
 
 viewpoints:                # camera poses on a hemisphere over the bin (paper, Pose Camera selection)
-  working_distance: 0.45   # m, camera origin to the bin centre (D435i depth is best near 0.3-0.6 m)
+  working_distance: 0.45   # m, camera origin to the aim point: the bin's floor centre, or with follow_heap the heap's top
+                           #   over it (D435i depth is best near 0.3-0.6 m)
+  follow_heap: false       # the aim point rises to the heap's top over the bin centre and sinks with it
+  follow_quantile: 0.9     # the heap's top: this quantile of the last scene's voxel and target heights (logged: heap_z)
+  follow_step: 0.02        # m: ... in levels this high (each level's viewpoints are solved once, ~0.1 s)
   samples: 48              # points sampled (Fibonacci) on the spherical cap
   max_tilt_deg: 35         # cap half-angle from the vertical
   rolls_deg: [0, 90, 180, 270]  # camera rolls about its optical axis tried per point; nearest IK wins

@@ -189,4 +189,5 @@ def build(cfg: Any) -> Run:
     except BaseException:
         sim.close()
         raise
-    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes, every=which == "all", extras=lambda: truth_arrays(sim.truth())), bundle, sim, timer, model)
+    return Run(camera, robot, gripper, views, PickPipeline(perception, planner, scenes, every=which == "all", extras=lambda: truth_arrays(sim.truth()),
+                                                               heap_quantile=float(cfg.planning.viewpoints.follow_quantile)), bundle, sim, timer, model)

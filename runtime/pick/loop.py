@@ -324,6 +324,7 @@ class PickLoop:
         """The job's result; the robot waits for whatever compute outlasts its motion."""
         self.phase = "wait"
         r = self._answer(job)
+        self.views.follow(r.result.info.get("heap_z"))  # later viewpoints around the heap's top, as this frame saw it
         wait = self.worker_free - self.robot.now()
         if wait > 0:
             self.robot.wait(wait)
@@ -389,7 +390,7 @@ class PickLoop:
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
-                                    "poses", "from_prior", "rejected", *STEP_TIMES, "scene") if k in info},
+                                    "poses", "from_prior", "rejected", "carried", "heap_z", *STEP_TIMES, "scene") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
             rec["truth"] = gt
@@ -502,7 +503,7 @@ class PickLoop:
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
             **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
-                                    "instances", "poses", "from_prior", *STEP_TIMES, "scene") if k in info},
+                                    "instances", "poses", "from_prior", "carried", "heap_z", *STEP_TIMES, "scene") if k in info},
         }
         self.iteration += 1
         self.early_in_row += 1

@@ -104,6 +104,7 @@ class Perception:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
         self.stopped: list[tuple[F64, float]] = []  # (points, cell time): where approaches were stopped
+        self.seen = np.zeros((0, 3))  # the last perceived view's own voxel centres (scene.carry: the next scene's too)
         self._depth: tuple[Frame, np.ndarray] | None = None  # the last frame's depth: a recheck and the job after it share it
 
     def remember(self, points: F64, t: float) -> None:
@@ -158,6 +159,7 @@ class Perception:
         K = self.rig.K_rgb
         masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:self.max_instances]]
         t, info["segment_s"] = tick(), tick() - t
+        moved = [centre(self.buffer.tracks[tr].pose, self.centroid) for tr, _ in outcomes if tr in self.buffer.tracks]
         for track, reason in outcomes:  # first: a picked part's track (and its neighbours') is no prior
             self.buffer.invalidate(track, reason)
         T_cam_world = inverse(T_world_cam)
@@ -191,13 +193,20 @@ class Perception:
         seen = np.any(sparse, axis=0) if sparse else None
         memory = float(self.builder.cfg.stop_memory_s)
         self.stopped = [(p, t0) for p, t0 in self.stopped if frame.stamp - t0 <= memory]
-        occupied = np.concatenate([p for p, _ in self.stopped]) if self.stopped else None
-        scene = self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen,
-                                   occupied)
+        carried = np.zeros((0, 3))
+        if self.builder.cfg.carry and len(self.seen):  # the last view's voxels, where this one does not contradict them
+            away = np.array([*moved, *([] if busy is None else [busy])]).reshape(-1, 3)
+            carried = self.builder.carried(self.seen, depth, K, T_world_cam, targets, self.static, away,
+                                           float(self.buffer.cfg.disturbed_radius))
+        known = [p for p, _ in self.stopped] + [carried]
+        occupied = np.concatenate(known)
+        measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
+        scene = self.builder.assemble(measured, T_world_cam, targets, self.static, occupied)
+        self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
                     from_prior=sum(bool(e.info.get("prior")) for e in est),
                     rejected=len(est) - len(kept), targets=len(targets), voxels=len(scene.voxels),
-                    tracks=len(self.buffer.tracks))
+                    tracks=len(self.buffer.tracks), carried=len(carried))
         return scene, info
 
 
@@ -208,8 +217,18 @@ class PickPipeline:
     adds arrays to each (a simulated cell: the truth of the frame)."""
 
     def __init__(self, perception: Perception, planner: GraspPlanner, scenes: Path | None = None, every: bool = False,
-                 extras: Callable[[], dict[str, np.ndarray]] | None = None) -> None:
+                 extras: Callable[[], dict[str, np.ndarray]] | None = None, *, heap_quantile: float) -> None:
+        """`heap_quantile`: of the scene's voxel and target heights, the one reported as the heap's top (heap_z)."""
         self.perception, self.planner, self.scenes, self.every, self.extras = perception, planner, scenes, every, extras
+        if not 0 <= heap_quantile <= 1:
+            raise ConfigError(f"planning recipe viewpoints.follow_quantile is a fraction in [0, 1], got {heap_quantile}")
+        self.heap_quantile = float(heap_quantile)
+
+    def heap_top(self, scene: Scene) -> float | None:
+        """m over the bin's floor: the heap_quantile of the scene's voxel and target heights (None: an empty scene)."""
+        z = np.concatenate([scene.voxels.reshape(-1, 3)[:, 2],
+                            [centre(t.T_world_obj, self.perception.centroid)[2] for t in scene.targets]])
+        return float(np.quantile(z, self.heap_quantile) - self.planner.T_world_bin[2, 3]) if len(z) else None
 
     def move(self, q_from: F64, view: Viewpoint) -> Motion | None:
         return self.planner.move("to_view", q_from, view.q)
@@ -221,7 +240,8 @@ class PickPipeline:
         pick, t = job.recheck, time.perf_counter()
         scene = self.perception.around(job.frame, job.view.T_world_cam, pick.targets, pick.plan.target, pick.voxels)
         why = "free space where the target should be" if scene is None else self.planner.recheck(pick.plan, scene)
-        info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels)}
+        info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels),
+                                "heap_z": None if scene is None else self.heap_top(scene)}
         again = self.plan(scene, job, info) if why is not None and scene is not None else None
         info["recheck_ms"] = (time.perf_counter() - t) * 1e3
         return StepResult(again, None, info, stale=why)
@@ -258,6 +278,7 @@ class PickPipeline:
         for b in job.stops:  # what stopped the fingers lies in their way on: occupied, seen or not
             self.perception.remember(self.planner.swept_fingers(b.q, b.T_world_tcp, b.opening, step), b.t)
         scene, info = self.perception.perceive(job.frame, job.view.T_world_cam, job.busy, job.outcomes)
+        info["heap_z"] = self.heap_top(scene)
         if job.cancel.is_set():
             return StepResult(None, None, info)
         if (pick := self.plan(scene, job, info)) is not None:

@@ -189,9 +189,13 @@ class Views:
 
     def __init__(self) -> None:
         self.k = -1
+        self.heights: list[float | None] = []  # what the loop passed to follow()
 
     def __len__(self) -> int:
         return len(VIEWS)
+
+    def follow(self, height: float | None) -> None:
+        self.heights.append(height)
 
     def next(self) -> Viewpoint:
         self.k += 1

@@ -104,6 +104,32 @@ def test_a_missing_target_becomes_voxels(world):
     assert (np.linalg.norm(built.voxels - c, axis=1) < model.diameter / 2 + cfg.voxel).sum() > 20
 
 
+def test_the_last_views_voxels_are_carried_unless_this_view_contradicts_them(world):
+    """The ball's voxels from one view, offered to a second view from elsewhere: kept where that view sees the ball
+    (or has no depth there), dropped where it sees through the ball's place (the ball taken away), near a part
+    picked since (`away`), or where a target now explains them."""
+    model, scene, v = world
+    cfg = sb.perception_cfg().scene
+    builder = SceneBuilder(model, cfg)
+    targets, static = [Target(i, T) for i, T in enumerate(scene.poses)], sb.static_boxes()
+    ball = builder.measure(v.depth, v.K, v.T_world_cam, targets, static)
+    assert len(ball) > 20
+    other = sb.view_poses(3, np.random.default_rng(4))[1]
+    assert np.linalg.norm(other[:3, 3] - v.T_world_cam[:3, 3]) > 0.05
+    seen = sb.render_view(scene, other, np.random.default_rng(2))
+    none = np.zeros(0)
+    kept = builder.carried(ball, seen.depth, seen.K, other, targets, static, none, 0.06)
+    assert len(kept) > 0.8 * len(ball)
+    blind = builder.carried(ball, np.zeros_like(seen.depth), seen.K, other, targets, static, none, 0.06)
+    assert len(blind) == len(ball)  # no depth there: nothing contradicts them
+    gone = sb.render_view(sb.Scene(model.mesh, scene.poses), other, np.random.default_rng(2))
+    assert len(builder.carried(ball, gone.depth, gone.K, other, targets, static, none, 0.06)) < 0.1 * len(ball)
+    _, T_ball = scene.distractors[0]
+    assert len(builder.carried(ball, seen.depth, seen.K, other, targets, static, T_ball[:3, 3], 0.06)) == 0
+    there = Target(len(targets), T_ball @ transform(t=-model.centroid))  # a part where the ball sits now explains some
+    assert len(builder.carried(ball, seen.depth, seen.K, other, [*targets, there], static, none, 0.06)) < len(kept)
+
+
 def test_a_seen_part_without_depth_is_filled_from_its_own_few_depth_pixels(world):
     """A part left out of the targets whose depth came back on a tenth of its pixels (shiny metal): its
     silhouette's holes are filled from its own depth, so its voxels come back to what the whole depth gave; the
@@ -166,7 +192,7 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("key, value", [("behind", -0.01), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
+@pytest.mark.parametrize("key, value", [("behind", -0.01), ("carry_free_space", 0.0), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
                                         ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01)])
 def test_an_out_of_range_scene_setting_is_refused(world, key, value):
     from omegaconf import OmegaConf

@@ -87,16 +87,23 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert exits and all("scene" in r for r in exits + att)
     static = cell_geometry(cfg.cell)[0]
     planner = make_planner(cfg, bundle_b)
+    c, heights = np.append(bundle_b.part["centroid"], 1.0), []
     for r in exits + att:
         scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
         assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
         assert extra["q_start"].shape == (6,) and extra["T_world_cam"].shape == (4, 4)
         # The simulator's truth of the frame: every part in the cell, each target estimated on one of them.
         assert extra["truth_poses"].shape == (len(extra["truth_ids"]), 4, 4) and len(extra["truth_ids"]) >= 8 - removed
-        c = np.append(bundle_b.part["centroid"], 1.0)
         near = [np.linalg.norm((extra["truth_poses"] @ c)[:, :3] - (t.T_world_obj @ c)[:3], axis=1).min() for t in scene.targets]
         assert all(d < 0.02 for d in near)
         assert (planner.plan(scene, extra["q_start"])[0] is None) == (r["kind"] == "early_exit")
+        # The heap's top as the frame saw it (viewpoints.follow_heap aims there): the truth's, within a part's size;
+        # unknown in a scene with neither targets nor voxels.
+        truth_z = np.quantile((extra["truth_poses"] @ c)[:, 2], cfg.planning.viewpoints.follow_quantile) - planner.T_world_bin[2, 3]
+        assert (r["heap_z"] is None) == (not scene.targets and not len(scene.voxels))
+        assert r["heap_z"] is None or abs(r["heap_z"] - truth_z) < 0.03, (r["heap_z"], truth_z)
+        heights += [r["heap_z"]] if r["heap_z"] is not None else []
+    assert heights  # the run saw a heap
     # Parts really leave the bin. Not every reported pick need arrive: a part dropped on the
     # way to the tray passes the paper's encoder checks (they watch the close and the lift).
     assert s["picks"] >= 1 and removed >= 1

@@ -69,3 +69,34 @@ def test_a_working_distance_out_of_reach_is_refused(cell):
     cfg = OmegaConf.merge(cell.planning.viewpoints, {"working_distance": 2.5, "samples": 6, "rolls_deg": [0]})
     with pytest.raises(ConfigError, match="reachable"):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, cfg, cell.home)
+
+
+def test_following_the_heap_centres_the_cap_on_its_top(cell):
+    """With follow_heap the cap's centre rises to the heap's top over the bin centre, in follow_step levels: every
+    viewpoint then lies the working distance from it and looks at it; the handout goes on farthest-first over the cap's
+    directions. Without it, or without a height, the cap stays on the floor."""
+    cfg = OmegaConf.merge(cell.planning.viewpoints, {"follow_heap": True, "follow_step": 0.02})
+    vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cfg, cell.home)
+    floor = list(vps.all)
+    first = vps.next()
+    vps.follow(0.109)
+    aim = cell.T_world_bin[:3, 3] + np.array([0.0, 0.0, 0.10])  # level 5 of 2 cm
+    assert vps.level == 5 and vps.all is not floor and len(vps) > 0
+    for v in vps.all:
+        to_aim = aim - v.T_world_cam[:3, 3]
+        assert np.linalg.norm(to_aim) == pytest.approx(cfg.working_distance)
+        np.testing.assert_allclose(v.T_world_cam[:3, 2], to_aim / np.linalg.norm(to_aim), atol=1e-9)
+        assert not cell.world.robot_collides(v.q, ["static"])
+    assert vps.next().index != first.index  # the used directions carry over
+    raised = vps.all
+    vps.follow(0.101)
+    assert vps.all is raised  # the same level: solved once
+    vps.follow(None)
+    assert vps.level == 5
+    vps.follow(-0.05)
+    assert vps.level == 0 and [v.index for v in vps.all] == [v.index for v in floor]
+    fixed = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cell.planning.viewpoints, cell.home)
+    fixed.follow(0.1)
+    assert not cell.planning.viewpoints.follow_heap and fixed.level == 0
+    with pytest.raises(ConfigError, match="follow_step"):
+        Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_step": 0.0}), cell.home)
