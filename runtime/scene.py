@@ -214,10 +214,11 @@ class SceneBuilder:
 
     def carried(self, voxels: F64, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
                 static: Sequence[StaticBox], away: F64, radius: float) -> F64:
-        """The earlier view's voxel centres this view does not contradict: not seen through (its depth at their pixel
-        more than `carry_free_space` behind them), not explained by a target or the static cell, not within `radius`
-        of a centre in `away` (parts picked or grasped since: their neighbours may have moved). Hidden here or out of
-        this view, they stay: from one view a finger's way beside a part is often out of sight."""
+        """The earlier view's voxel centres this view cannot see: hidden behind a nearer surface (its depth at their
+        pixel more than `carry_free_space` in front of them), without depth there, or out of its image; and neither
+        explained by a target or the static cell nor within `radius` of a centre in `away` (parts picked or grasped
+        since: their neighbours may have moved). Where this view sees them (its own voxels hold them) or sees through
+        them, they go: from one view a finger's way beside a part is often out of sight."""
         v = np.asarray(voxels, dtype=np.float64).reshape(-1, 3)
         if not len(v):
             return v
@@ -230,7 +231,7 @@ class SceneBuilder:
         inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
         seen = np.zeros(len(v))
         seen[inside] = depth[uv[inside, 1], uv[inside, 0]]
-        keep = ~(seen > z + float(self.cfg.carry_free_space))  # no depth, or a surface at or in front of it
+        keep = ~(seen > z - float(self.cfg.carry_free_space))  # no depth, or a surface well in front of it
         a = np.asarray(away, dtype=np.float64).reshape(-1, 3)
         if len(a):
             keep &= np.isinf(cKDTree(a).query(v, distance_upper_bound=radius)[0])

@@ -106,10 +106,13 @@ scene:
   stop_memory_s: 60       # s: where the cell stopped the fingers in an approach (their way from there to the grasp) stays
                          #   occupied this long (0: forgotten at once). Parts hidden from every view stopped later approaches
                          #   on the same spot (6 of 24 stops in a 30-minute run hit a part that had stopped one before)
-  carry: false            # the last view's own voxels join this view's scene where this view does not contradict them
-                         #   (carried): a plan's recheck, which unions two views' voxels, refuted 55 % of the overlapped plans
-                         #   (s21_wd60_top30), and 90 % of those truly ran a finger into a part the plan's view did not see
-  carry_free_space: 0.01 # m: a carried voxel this view's depth sees more than this far behind is gone (seen through)
+  carry: true            # the last view's own voxels join this view's scene where this view cannot see them (carried,
+                         #   SceneBuilder.carried): a plan's recheck, which unions two views' voxels, refuted 55 % of the
+                         #   overlapped plans (s21_wd60_top30), and 90 % of those truly ran a finger into a part the plan's
+                         #   view had not seen. Part B, full bin, 10 simulated minutes with follow_heap and the top 30 %
+                         #   (s21_carry2): 957 MPPH, 99.4 % (160/161), 1.8 % early exits, 60 % of rechecks held (49 % without,
+                         #   s21_follow: 851, 96.2 %, 3.9 % over 30 minutes); +32 % voxels, planning CPU p50 109 ms
+  carry_free_space: 0.01 # m: a carried voxel stays only where this view's depth lies more than this in front of it (hidden)
   fill_radius: 10         # px: a segmented part that is no target has its depth holes filled from its own depth this near
                          #   (the nearest to the camera: 0 turns it off). Shiny metal gave depth on 10-30 % of some parts' pixels
   fill_below: 0.5        # ... if its mask has depth on fewer than this fraction of its pixels (every mask: +45 % voxels in a

@@ -15,7 +15,10 @@ ik:                        # damped least squares on the flange (runtime/kinemat
 
 ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_height (paper, Grasp Ranking)
   weights: {align: 0.4, yaw: 0.15, conf: 0.25, height: 0.2}
-  top_fraction: 0.18       # only the best 18% of the ranked candidates are checked
+  top_fraction: 0.3        # only the best 30 % of the ranked candidates are checked (the paper: 18 %). A view from 0.45 m
+                           #   over the heap's top (viewpoints.follow_heap) offers targets along the walls, whose grasps
+                           #   crowd the top 18 % and fail against them: early exits 18 % in minutes 10-15 of a 0.6 m run
+                           #   (s20_wd60_30); with 0.3, 3.0 % over 15 minutes (s20_wd60_top30)
   symmetry_step_deg: 12    # continuous symmetry axes are instantiated this finely: the grasp database's own resolution
                            #   (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg). 12 deg found grasps in a
                            #   sinking heap's late views: part B, full bin, 30 simulated minutes (s20_sym12): early exits
@@ -99,7 +102,12 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
 viewpoints:                # camera poses on a hemisphere over the bin (paper, Pose Camera selection)
   working_distance: 0.45   # m, camera origin to the aim point: the bin's floor centre, or with follow_heap the heap's top
                            #   over it (D435i depth is best near 0.3-0.6 m)
-  follow_heap: false       # the aim point rises to the heap's top over the bin centre and sinks with it
+  follow_heap: true        # the aim point rises to the heap's top over the bin centre and sinks with it. Aimed at the
+                           #   floor from 0.6 m, the sinking heap drew away from the camera and the pose estimator's poses per
+                           #   view fell 38 -> 16 (s21_wd60_top30: early exits 27 % after minute 20); following, 40 -> 42
+                           #   (s21_follow, 30 minutes with
+                           #   the top 30 %: 851 MPPH, 96.2 %, 3.9 % early exits; 1.4 and 4.1 % in minutes 20-30). From 0.45 m over the floor the camera saw a third of a
+                           #   full heap's top, and most true neighbours failed grasps ran into lay outside it (s19_30)
   follow_quantile: 0.9     # the heap's top: this quantile of the last scene's voxel and target heights (logged: heap_z)
   follow_step: 0.02        # m: ... in levels this high (each level's viewpoints are solved once, ~0.1 s)
   samples: 48              # points sampled (Fibonacci) on the spherical cap

@@ -16,7 +16,8 @@ camera:                  # Intel RealSense D435i colour stream, 640x480
   fy: 615.0
   cx: 319.5
   cy: 239.5
-  distance: [0.38, 0.52]   # m from the aim point (runtime: planning.viewpoints.working_distance 0.45)
+  distance: [0.38, 0.52]   # m from the aim point (runtime: planning.viewpoints.working_distance 0.45 from the heap's top,
+                           #   follow_heap: 0.52-0.61 m from the floor in a full bin of part B; not retrained for it yet)
   elevation_deg: [55, 90]  # hemisphere cap over the bin (runtime: max_tilt_deg 35)
   target_jitter: 0.08      # m; the aim point wanders this far around the bin's inner floor centre
   roll_deg: 180            # the wrist camera can be rolled freely about its axis

@@ -104,10 +104,10 @@ def test_a_missing_target_becomes_voxels(world):
     assert (np.linalg.norm(built.voxels - c, axis=1) < model.diameter / 2 + cfg.voxel).sum() > 20
 
 
-def test_the_last_views_voxels_are_carried_unless_this_view_contradicts_them(world):
-    """The ball's voxels from one view, offered to a second view from elsewhere: kept where that view sees the ball
-    (or has no depth there), dropped where it sees through the ball's place (the ball taken away), near a part
-    picked since (`away`), or where a target now explains them."""
+def test_the_last_views_voxels_are_carried_where_this_view_cannot_see_them(world):
+    """The ball's voxels from one view, offered to a second view from elsewhere: kept where a plate hides the ball from
+    it, or where it has no depth; dropped where it sees the ball (its own voxels hold it) or sees through the ball's
+    place (the ball taken away), near a part picked since (`away`), and where a target now explains them."""
     model, scene, v = world
     cfg = sb.perception_cfg().scene
     builder = SceneBuilder(model, cfg)
@@ -116,18 +116,21 @@ def test_the_last_views_voxels_are_carried_unless_this_view_contradicts_them(wor
     assert len(ball) > 20
     other = sb.view_poses(3, np.random.default_rng(4))[1]
     assert np.linalg.norm(other[:3, 3] - v.T_world_cam[:3, 3]) > 0.05
-    seen = sb.render_view(scene, other, np.random.default_rng(2))
+    _, T_ball = scene.distractors[0]
+    plate = (trimesh.creation.box((0.12, 0.12, 0.004)), transform(t=T_ball[:3, 3] + [0.0, 0.0, 0.045]))
+    hidden = sb.render_view(sb.Scene(model.mesh, scene.poses, distractors=[scene.distractors[0], plate]), other, np.random.default_rng(2))
     none = np.zeros(0)
-    kept = builder.carried(ball, seen.depth, seen.K, other, targets, static, none, 0.06)
-    assert len(kept) > 0.8 * len(ball)
-    blind = builder.carried(ball, np.zeros_like(seen.depth), seen.K, other, targets, static, none, 0.06)
-    assert len(blind) == len(ball)  # no depth there: nothing contradicts them
+    kept = builder.carried(ball, hidden.depth, hidden.K, other, targets, static, none, 0.06)
+    assert len(kept) > 0.9 * len(ball)
+    blind = builder.carried(ball, np.zeros_like(hidden.depth), hidden.K, other, targets, static, none, 0.06)
+    assert len(blind) == len(ball)  # no depth there: nothing shows them gone
+    seen = sb.render_view(scene, other, np.random.default_rng(2))
+    assert len(builder.carried(ball, seen.depth, seen.K, other, targets, static, none, 0.06)) < 0.1 * len(ball)
     gone = sb.render_view(sb.Scene(model.mesh, scene.poses), other, np.random.default_rng(2))
     assert len(builder.carried(ball, gone.depth, gone.K, other, targets, static, none, 0.06)) < 0.1 * len(ball)
-    _, T_ball = scene.distractors[0]
-    assert len(builder.carried(ball, seen.depth, seen.K, other, targets, static, T_ball[:3, 3], 0.06)) == 0
+    assert len(builder.carried(ball, hidden.depth, hidden.K, other, targets, static, T_ball[:3, 3], 0.06)) == 0
     there = Target(len(targets), T_ball @ transform(t=-model.centroid))  # a part where the ball sits now explains some
-    assert len(builder.carried(ball, seen.depth, seen.K, other, [*targets, there], static, none, 0.06)) < len(kept)
+    assert len(builder.carried(ball, hidden.depth, hidden.K, other, [*targets, there], static, none, 0.06)) < len(kept)
 
 
 def test_a_seen_part_without_depth_is_filled_from_its_own_few_depth_pixels(world):

@@ -178,7 +178,7 @@ def test_no_grasp_in_the_top_fraction_is_an_early_exit():
     scene = make_scene(np.stack([*buried, free]), [1.0] * 5 + [0.0], cell.static)
     plan, stats = cell.planner.plan(scene, cell.home)
     assert plan is None
-    assert stats.cut == math.ceil(0.18 * 6 * len(cell.planner.candidates)) and stats.tried == stats.cut
+    assert stats.cut == math.ceil(planning.ranking.top_fraction * 6 * len(cell.planner.candidates)) and stats.tried == stats.cut
     assert set(stats.failures) == {"stage1: gripper against the static cell"}
     # Why: the diagnosis samples the tried candidates; the walls (static) block each, no voxel exists here.
     n = planning.grasp.diagnose

@@ -95,8 +95,8 @@ def test_following_the_heap_centres_the_cap_on_its_top(cell):
     assert vps.level == 5
     vps.follow(-0.05)
     assert vps.level == 0 and [v.index for v in vps.all] == [v.index for v in floor]
-    fixed = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cell.planning.viewpoints, cell.home)
+    fixed = Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_heap": False}), cell.home)
     fixed.follow(0.1)
-    assert not cell.planning.viewpoints.follow_heap and fixed.level == 0
+    assert fixed.level == 0
     with pytest.raises(ConfigError, match="follow_step"):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_step": 0.0}), cell.home)
