@@ -146,6 +146,8 @@ class SceneBuilder:
             raise ConfigError(f"perception recipe scene.cube is a side (m) in (0, scene.voxel = {cfg.voxel}], got {cfg.cube}")
         if int(cfg.fill_radius) < 0:
             raise ConfigError(f"perception recipe scene.fill_radius is pixels >= 0, got {cfg.fill_radius}")
+        if not isinstance(cfg.carry, bool):
+            raise ConfigError(f"perception recipe scene.carry must be true or false, got {cfg.carry!r}")
         if not float(cfg.carry_free_space) > 0:
             raise ConfigError(f"perception recipe scene.carry_free_space is a distance (m) > 0, got {cfg.carry_free_space}")
         self.model, self.cfg = model, cfg

@@ -69,9 +69,11 @@ class Viewpoints:
         try:
             self.distance, n = float(c["working_distance"]), int(c["samples"])
             tilt, self._rolls = math.radians(float(c["max_tilt_deg"])), [math.radians(float(r)) for r in c["rolls_deg"]]
-            self.following, self.step = bool(c["follow_heap"]), float(c["follow_step"])
+            self.following, self.step = c["follow_heap"], float(c["follow_step"])
         except (KeyError, TypeError) as e:
             raise ConfigError(f"planning recipe section viewpoints lacks {e}; see recipes/planning/default.yaml") from e
+        if not isinstance(c["follow_heap"], bool):
+            raise ConfigError(f"planning recipe viewpoints.follow_heap must be true or false, got {c['follow_heap']!r}")
         if not self.step > 0:
             raise ConfigError(f"planning recipe viewpoints.follow_step is a height step (m) > 0, got {self.step}")
         self._kin, self._world, self._check = kin, world, tuple(check)
@@ -119,8 +121,9 @@ class Viewpoints:
     def next(self) -> Viewpoint:
         """The unused viewpoint farthest from all used ones (the topmost first); a new round when all are used."""
         fresh = [v for v in self.all if v.index not in self.used]
-        if not fresh:
-            self.used, fresh = self.used[-1:], [v for v in self.all if v.index not in self.used[-1:]] or self.all
+        if not fresh:  # a new round, away from the last one
+            self.used = self.used[-1:]
+            fresh = [v for v in self.all if v.index not in self.used] or self.all
         if not self.used:
             v = fresh[0]  # the sample nearest the zenith comes first
         else:

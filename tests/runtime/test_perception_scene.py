@@ -195,7 +195,7 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("key, value", [("behind", -0.01), ("carry_free_space", 0.0), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
+@pytest.mark.parametrize("key, value", [("behind", -0.01), ("carry", "nope"), ("carry_free_space", 0.0), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
                                         ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01)])
 def test_an_out_of_range_scene_setting_is_refused(world, key, value):
     from omegaconf import OmegaConf

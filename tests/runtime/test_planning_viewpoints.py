@@ -100,3 +100,5 @@ def test_following_the_heap_centres_the_cap_on_its_top(cell):
     assert fixed.level == 0
     with pytest.raises(ConfigError, match="follow_step"):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_step": 0.0}), cell.home)
+    with pytest.raises(ConfigError, match="follow_heap"):
+        Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_heap": "nope"}), cell.home)
