@@ -270,6 +270,7 @@ class World:
         """Wake what motion reaches, remove what left the bin, freeze what has rested long enough."""
         c, ph = self.client, self.cfg.physics
         margin, v_rest, w_rest = float(ph.wake_margin), float(ph.rest_speed), float(ph.rest_spin)
+        force, v_wake, frozen_after = float(ph.wake_force), float(ph.wake_speed), float(ph.freeze_after)
         reach = float(ph.tick_steps) * self.dt
         if self.robot is not None:  # parts a robot link comes within the margin of (not just its box)
             for link in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
@@ -285,14 +286,14 @@ class World:
         resting = []
         for pid in list(self._awake):
             body = self.parts[pid]
-            self._wake_pressed(body, float(ph.wake_force))
+            self._wake_pressed(body, force)
             lin, ang = pb.getBaseVelocity(body, physicsClientId=c)
             speed = float(np.linalg.norm(lin))
             if speed > v_rest or np.linalg.norm(ang) > w_rest:
                 self._awake[pid] = self.time
-                if speed > float(ph.wake_speed):  # jiggles do not propagate through the heap
+                if speed > v_wake:  # jiggles do not propagate through the heap
                     self._wake_overlapping(*pb.getAABB(body, physicsClientId=c), margin + speed * reach)
-            elif self.time - self._awake[pid] >= float(ph.freeze_after):
+            elif self.time - self._awake[pid] >= frozen_after:
                 resting.append(pid)
         # Freeze like Bullet's islands sleep: only parts whose awake neighbours all rest too
         # (a part frozen under a neighbour still settling would hold it up unphysically).
