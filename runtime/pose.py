@@ -18,7 +18,8 @@
    which the camera proves empty). If the best score stays low, the best pose turned by
    quarter and half turns about the part's principal axes is refined and scored too (the
    confusions noisy depth leaves: a plate's sides, a bracket's flip). The best pose gets a
-   final, longer ICP on more points.
+   final, longer ICP on more points, unless it scores below `coarse_min_score` (that ICP
+   rarely adds more than a few hundredths: such a mask would not reach `min_score`).
 
 With priors (poses the caller already trusts: the pose buffer's tracks that two views
 confirmed), a mask that covers a prior's centroid is first refined from the best-scoring
@@ -419,6 +420,8 @@ class GeometricPoseEstimator:
             refined += turned
             scores += self.scores(np.stack(turned), depth, K, mask, box)
             best = int(np.argmax([s["score"] for s in scores]))
+        if scores[best]["score"] < float(cfg.coarse_min_score):  # the final ICP would not lift it to min_score
+            return None
         T = self.icp(P_fine, refined[best], int(cfg.icp.iterations))
         s = self.scores(T, depth, K, mask, box)[0]
         if s["score"] < scores[best]["score"]:  # the long ICP may only keep or improve the pose

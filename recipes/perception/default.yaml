@@ -65,6 +65,10 @@ pose:
     front_weight: 2.0    # weight of model surface seen in front of the observed depth
     margin_px: 6         # the box around the mask is grown by this
   min_score: 0.3         # estimates scoring below are dropped
+  coarse_min_score: 0.1  # a mask whose best coarse hypothesis (ICP'd, turns included) scores below this gets no estimate, without
+                         #   the final ICP. Part B, full bin, Mask R-CNN, 223 masks of 4 views: that ICP changed the score by at
+                         #   most +0.02 at p90; 73 masks ended below min_score (31 % of the estimator's time), 59 of them below
+                         #   0.1 coarse; of the 150 kept, 1 was (0.007 -> 0.315)
   prior_min_score: 0.5   # a mask the pose buffer's confirmed track explains (it covers the track's centroid) is refined
                          #   from the track's pose alone (the final ICP: ~12 ms instead of ~55) if that scores at least
                          #   this, else estimated from scratch (inf: always from scratch). Part B, a full bin: 33 of 60 masks

@@ -146,4 +146,35 @@ def test_no_prior_is_used_where_its_centroid_falls_outside_the_mask():
 
 def test_a_prior_min_score_that_is_no_number_is_refused():
     with pytest.raises(ConfigError, match="prior_min_score"):
-        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("pose.prior_min_score=often").pose)
+        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.prior_min_score=often").pose)
+
+
+def test_a_mask_no_coarse_hypothesis_fits_gets_no_estimate_without_the_final_icp(monkeypatch):
+    """The final ICP (the longest step) only ever adds a few hundredths to a score: a mask whose best coarse
+    hypothesis scores below coarse_min_score is dropped before it. A well-seen part is kept; the same mask over
+    depth scrambled within its own range fits nothing and is dropped; with the gate at +inf nothing is kept."""
+    model = sb.sample_model("part_b")
+    rng = np.random.default_rng(3)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 14, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng)
+    mask = v.mask(int(np.argmax(v.visib)))
+    scrambled = v.depth.copy()
+    z = scrambled[mask & (v.depth > 0)]
+    scrambled[mask & (v.depth > 0)] = rng.uniform(z.min(), z.max(), len(z))
+    cfg = sb.perception_cfg()
+    calls = []
+
+    def counted(est):
+        icp = est.icp
+        monkeypatch.setattr(est, "icp", lambda P, T, n: calls.append(n) or icp(P, T, n))
+        return est
+
+    final = int(cfg.pose.icp.iterations)
+    est = counted(make_pose_estimator(model, cfg.pose))
+    (e,) = est.estimate(v.rgb, v.depth, v.K, [mask])
+    assert e.score > 0.5 and calls[-1] == final
+    calls.clear()
+    assert est.estimate(v.rgb, scrambled, v.K, [mask]) == [] and calls and final not in calls
+    calls.clear()
+    never = counted(make_pose_estimator(model, sb.perception_cfg("perception.pose.coarse_min_score=inf").pose))
+    assert never.estimate(v.rgb, v.depth, v.K, [mask]) == [] and final not in calls
