@@ -42,7 +42,7 @@ def main(run: Path) -> None:
     cpu, tried, motion, same, split = [], [], [], 0, []
     for r in logged:
         scene, extra = Scene.load(run / r["scene"], planner.world.static)
-        plan, stats = planner.plan(scene, extra["q_start"])
+        plan, stats = planner.plan(scene, extra["q_start"], r.get("after"))  # a recheck's plan resumed after the refuted one
         cpu.append(stats.cpu_planning * 1e3)
         tried.append(stats.tried)
         split.append((stats.t_rank, stats.t_stage1, stats.t_stage2))

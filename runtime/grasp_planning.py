@@ -39,7 +39,7 @@ import numpy as np
 from pickalo.runtime.cell import pose_from_recipe
 from pickalo.runtime.collision import ALL, BATCHED, CATEGORIES, CollisionWorld, cell_geometry
 from pickalo.runtime.config import to_plain
-from pickalo.runtime.errors import ConfigError
+from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
 from pickalo.runtime.grasps import instantiate
 from pickalo.runtime.gripper import FLIP, Gripper
@@ -130,6 +130,7 @@ class PickPlan:
     motions: tuple[Motion, ...]  # to_pregrasp, approach, (close), lift, then to the release: where it is free the carry (the
     #   lift blended into the transport, MotionPlanner.joined: what the robot plays when the grasp holds), else to_place.
     #   The lift alone is the way out of the bin after an empty grasp
+    candidate: int  # its flat index (target x grasp) in the ranking of its scene: where plan(after=) resumes
 
     @property
     def duration(self) -> float:
@@ -159,6 +160,7 @@ class PlanStats:
     candidates: int = 0  # ranked
     cut: int = 0  # in the top fraction
     tried: int = 0  # taken through stage 1
+    skipped: int = 0  # of the cut, passed over up to plan(after=)'s candidate
     stage1_passed: int = 0
     failures: Counter = field(default_factory=Counter)  # reason -> count
     blockers: Counter = field(default_factory=Counter)  # when every candidate tried collided: collision category ->
@@ -313,8 +315,10 @@ class GraspPlanner:
         """S(g), (P, M)."""
         return utility(utility_terms(self.candidates, targets, self.T_world_bin[:3, 0], self.centroid), self.weights)
 
-    def plan(self, scene: Scene, q_start: F64) -> tuple[PickPlan | None, PlanStats]:
-        """The first candidate of the top fraction that passes both stages, from q_start."""
+    def plan(self, scene: Scene, q_start: F64, after: int | None = None) -> tuple[PickPlan | None, PlanStats]:
+        """The first candidate of the top fraction that passes both stages, from q_start; with `after` (a
+        PickPlan.candidate of the same targets), the first one ranked after it: in a scene that holds all of that plan's
+        obstacles and more (a recheck's), the candidates ranked before it fail again."""
         stats = PlanStats()
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -327,6 +331,12 @@ class GraspPlanner:
         q_start = np.asarray(q_start, dtype=np.float64)
         try:
             for chunk in chunks:
+                if after is not None:  # resuming: up to `after`, every candidate is passed over
+                    at = np.flatnonzero(chunk == after)
+                    stats.skipped += int(at[0]) + 1 if len(at) else len(chunk)
+                    if not len(at):
+                        continue
+                    chunk, after = chunk[int(at[0]) + 1:], None
                 t1 = time.perf_counter()
                 # The gripper against the static cell for the whole chunk in one batch, then against the voxels.
                 P_, M_ = np.divmod(chunk, M)
@@ -356,7 +366,7 @@ class GraspPlanner:
                         continue
                     stats.stage1_passed += 1
                     t2 = time.perf_counter()
-                    s2 = self.stage2(targets, p, m, q_start, *s1, score=float(scores[p, m]))
+                    s2 = self.stage2(targets, p, m, q_start, *s1, score=float(scores[p, m]), candidate=int(chunk[j]))
                     stats.t_stage2 += time.perf_counter() - t2
                     if isinstance(s2, str):
                         stats.failures[s2] += 1
@@ -366,6 +376,8 @@ class GraspPlanner:
             stats.cpu_planning = time.thread_time() - c0
             self.world.allow(None)
             self.world.hold(None)
+        if after is not None:
+            raise InputError(f"plan(after={after}): no such candidate in the top fraction of this scene's ranking")
         if stats.tried and stats.failures[STATIC_BLOCKED] + stats.failures[GRIPPER_BLOCKED] == stats.tried:
             self._diagnose(targets, scores, stats)
         return None, stats
@@ -373,7 +385,7 @@ class GraspPlanner:
     def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
         """Which collision categories block an even sample of the `tried` best candidates (after the planning time
         is taken: it is not in planning_ms, only in the job's compute)."""
-        best = np.concatenate(list(self.order(scores)))[: stats.tried]
+        best = np.concatenate(list(self.order(scores)))[stats.skipped: stats.skipped + stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)
@@ -440,7 +452,8 @@ class GraspPlanner:
         finally:
             w.allow(None)
 
-    def stage2(self, targets: Targets, p: int, m: int, q_start: F64, q_pre: F64, q_grasp: F64, score: float) -> PickPlan | str:
+    def stage2(self, targets: Targets, p: int, m: int, q_start: F64, q_pre: F64, q_grasp: F64, score: float,
+               candidate: int) -> PickPlan | str:
         """The pick's trajectories, or why none was found."""
         mp, w, check = self.motion, self.world, self.strict
         T = self.grasp_pose(targets, p, m)
@@ -485,7 +498,7 @@ class GraspPlanner:
         if to_pre is None:
             return "stage2: no motion to the pre-grasp"
         return PickPlan(p, targets.ids[p].item(), str(self.candidates.ids[m]), score, T, float(self.candidates.width[m]),
-                        opening, T_tcp_obj, (to_pre, approach, lift, moved))
+                        opening, T_tcp_obj, (to_pre, approach, lift, moved), candidate)
 
     def place_for(self, T_world_tcp: F64) -> F64:
         """The release pose turned about the vertical to the TCP's current heading (the part

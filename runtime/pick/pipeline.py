@@ -242,14 +242,18 @@ class PickPipeline:
         why = "free space where the target should be" if scene is None else self.planner.recheck(pick.plan, scene)
         info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels),
                                 "heap_z": None if scene is None else self.heap_top(scene)}
-        again = self.plan(scene, job, info) if why is not None and scene is not None else None
+        # The same targets, this view's voxels added to the plan's: the candidates ranked before the plan's fail again.
+        again = None
+        if why is not None and scene is not None:
+            info["after"] = pick.plan.candidate
+            again = self.plan(scene, job, info, after=pick.plan.candidate)
         info["recheck_ms"] = (time.perf_counter() - t) * 1e3
         return StepResult(again, None, info, stale=why)
 
-    def plan(self, scene: Scene, job: Job, info: dict[str, Any]) -> Pick | None:
-        """The pick from job.q_start in `scene`, its figures added to `info`."""
-        plan, stats = self.planner.plan(scene, job.q_start)
-        info.update(candidates=stats.candidates, cut=stats.cut, tried=stats.tried, stage1_passed=stats.stage1_passed,
+    def plan(self, scene: Scene, job: Job, info: dict[str, Any], after: int | None = None) -> Pick | None:
+        """The pick from job.q_start in `scene` (GraspPlanner.plan's `after`), its figures added to `info`."""
+        plan, stats = self.planner.plan(scene, job.q_start, after)
+        info.update(candidates=stats.candidates, cut=stats.cut, skipped=stats.skipped, tried=stats.tried, stage1_passed=stats.stage1_passed,
                     failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
                     planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)

@@ -24,7 +24,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the
   part just picked) and is made again from a fresh frame;
 - `recheck`: such a plan checked against the frame taken after that pick: `held`, or (`stale`: why not, the
-  target gone or something now in the gripper's way) `planned again` in that frame, or `refuted` (nothing
+  target gone or something now in the gripper's way) `planned again` in that frame (`after`: the refuted plan's
+  candidate, where the search resumed; `skipped`: the candidates ranked up to it), or `refuted` (nothing
   feasible there: made again from a fresh frame);
 - `unreachable`: a viewpoint the robot had to move to (after a fault) with no collision-free motion
   from where it stood; the next one is tried, and the run stops only when none can be reached;

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from pickalo.runtime.collision import ALL, octree
+from pickalo.runtime.errors import InputError
 from pickalo.runtime.geometry import transform
+from pickalo.runtime.grasp_planning import Targets
 from pickalo.runtime.symmetry import SymmetryGroup
 from pickalo.runtime.timing import duration, trajectory
 
@@ -320,3 +322,25 @@ def test_where_the_cell_stopped_an_approach_the_fingers_way_on_is_occupied(cell)
     again, _ = P.plan(make_scene(seen, static=cell.static, voxel_points=np.vstack([voxels, pts])), cell.home)
     assert again is None or (again.target, again.grasp_id, tuple(np.round(again.T_world_tcp[:3, 3], 4))) != (
         plan.target, plan.grasp_id, tuple(np.round(plan.T_world_tcp[:3, 3], 4)))
+
+
+def test_a_plan_made_again_in_a_scene_with_more_obstacles_resumes_after_the_refuted_candidate(cell):
+    """A recheck's scene holds the plan's targets and voxels and more: planning in it from the top would try every
+    candidate the plan had already found blocked. Resumed after the refuted one, it finds what a full plan finds,
+    trying fewer; a candidate that is not in the ranking is an error, not a silent empty search."""
+    poses = pile(30, cell.T_world_bin, seed=4)
+    seen, voxels = poses[:22], surface_points(poses[22:])
+    P = cell.planner
+    first, s0 = P.plan(make_scene(seen, static=cell.static, voxel_points=voxels), cell.home)
+    assert first is not None and s0.skipped == 0
+    way = P.swept_fingers(first.phase("approach").start, first.T_world_tcp, first.opening, 0.0025)
+    later = make_scene(seen, static=cell.static, voxel_points=np.vstack([voxels, way]))  # the first plan's way now occupied
+    assert P.recheck(first, later) is not None
+    full, s_full = P.plan(later, cell.home)
+    again, s_again = P.plan(later, cell.home, after=first.candidate)
+    assert full is not None and again is not None
+    order = np.concatenate(list(P.order(P.rank(Targets.of(later))))).tolist()
+    assert order.index(again.candidate) > order.index(first.candidate) == s_again.skipped - 1
+    assert again.candidate == full.candidate and s_again.tried < s_full.tried
+    with pytest.raises(InputError, match="no such candidate"):
+        P.plan(later, cell.home, after=-1)
