@@ -389,7 +389,7 @@ class PickLoop:
             "viewpoint": job.view.index, "track": plan.track_id, "confidence": pick.confidence, "grasp_id": plan.grasp_id,
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "failures", "targets", "voxels", "instances",
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "after", "skipped", "failures", "targets", "voxels", "instances",
                                     "poses", "from_prior", "rejected", "carried", "heap_z", *STEP_TIMES, "scene") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:

@@ -13,7 +13,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
   (to_tray: the target, or a neighbour the fingers took instead), for the reader (the loop never sees it);
   `touches` counts the contacts of robot links with other parts, `touched` names those links per phase and
   `touched_parts` those parts (`part:N`, the simulator's part N; the attempt's own target is `truth.part`);
-  `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed;
+  `tried` counts the candidates its plan tried, `failures` why the ones before the chosen grasp failed; a plan a
+  recheck made again resumed after the refuted plan's candidate (`after`), passing over `skipped` of the cut;
 - `early_exit`: an iteration whose top fraction held no feasible grasp (or whose planning
   timed out): nothing was executed and the next viewpoint is used; when every candidate
   tried collided, `blockers` says how many of a sample of them each collision category
@@ -24,9 +25,8 @@ a time, so a crash or Ctrl-C loses nothing already done. Every record has `kind`
 - `replan`: a plan made while the last pick ran was dropped (its target lay next to the
   part just picked) and is made again from a fresh frame;
 - `recheck`: such a plan checked against the frame taken after that pick: `held`, or (`stale`: why not, the
-  target gone or something now in the gripper's way) `planned again` in that frame (`after`: the refuted plan's
-  candidate, where the search resumed; `skipped`: the candidates ranked up to it), or `refuted` (nothing
-  feasible there: made again from a fresh frame);
+  target gone or something now in the gripper's way) `planned again` in that frame (its attempt has the plan's
+  figures), or `refuted` (nothing feasible there: made again from a fresh frame);
 - `unreachable`: a viewpoint the robot had to move to (after a fault) with no collision-free motion
   from where it stood; the next one is tried, and the run stops only when none can be reached;
 - `aborted`: the attempt under way when Ctrl-C came (not counted as an attempt);
