@@ -8,7 +8,9 @@ is kept if the wrist camera can reach it (IK of the `cam` frame through the hand
 transform) without collision, at the roll whose joints are nearest the reference
 configuration. `next()` hands them out farthest-first: each is the one farthest from every
 viewpoint used so far, so consecutive acquisitions see the bin from far-apart directions.
-With `follow_heap`, the cap's centre rises to the heap's top over the bin centre and sinks with it.
+With `follow_heap`, the cap's centre rises to the heap's top over the bin centre and sinks with it. With several
+`aims` (points over the bin's floor, bin frame xy) there is one cap over each, and the handout takes them in turn,
+farthest-first within each: a camera over the centre of a bin longer than its view never sees the ends' parts.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from pickalo.runtime.kinematics import Kinematics
 
 @dataclass(frozen=True)
 class Viewpoint:
-    index: int  # into the sampled cap (stable for the run log)
+    index: int  # aim x samples + the sampled cap direction (stable for the run log)
     T_world_cam: F64
     q: F64  # joints that put the camera there
 
@@ -70,8 +72,11 @@ class Viewpoints:
             self.distance, n = float(c["working_distance"]), int(c["samples"])
             tilt, self._rolls = math.radians(float(c["max_tilt_deg"])), [math.radians(float(r)) for r in c["rolls_deg"]]
             self.following, self.step = c["follow_heap"], float(c["follow_step"])
-        except (KeyError, TypeError) as e:
-            raise ConfigError(f"planning recipe section viewpoints lacks {e}; see recipes/planning/default.yaml") from e
+            self._aims = np.asarray(c["aims"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ConfigError(f"planning recipe section viewpoints lacks or mistypes {e}; see recipes/planning/default.yaml") from e
+        if self._aims.ndim != 2 or self._aims.shape[1] != 2 or not len(self._aims):
+            raise ConfigError(f"planning recipe viewpoints.aims is a list of [x, y] points (m, bin frame), got {c['aims']!r}")
         if not isinstance(c["follow_heap"], bool):
             raise ConfigError(f"planning recipe viewpoints.follow_heap must be true or false, got {c['follow_heap']!r}")
         if not self.step > 0:
@@ -80,35 +85,42 @@ class Viewpoints:
         self._T_bin, self._q_ref = np.asarray(T_world_bin, dtype=np.float64), np.asarray(q_ref, dtype=np.float64)
         self._dirs = cap_directions(n, tilt)
         self._levels: dict[int, list[Viewpoint]] = {}
-        self.level = 0  # the cap's centre: this many follow_steps over the bin's floor centre
+        self.level = 0  # the caps' centres: this many follow_steps over the bin's floor
         self.all = self._at(0)
         if not self.all:
             raise ConfigError(f"no camera pose at {self.distance} m over the bin is reachable and collision-free; "
                                "check the cell layout and viewpoints.working_distance in the planning recipe")
-        self.used: list[int] = []  # cap indices (Viewpoint.index), in the order handed out
+        self.used: list[list[int]] = [[] for _ in self._aims]  # per aim, its cap directions in the order handed out
+        self._turn = 0  # the aim of the next viewpoint
 
     def _at(self, level: int) -> list[Viewpoint]:
-        """The viewpoints around the aim point `level` steps over the floor centre (solved once per level)."""
+        """The viewpoints around each aim point raised `level` steps over the floor (solved once per level)."""
         if level not in self._levels:
-            aim = self._T_bin[:3, 3] + self._T_bin[:3, 2] * (level * self.step)
             out = []
-            for i, u in enumerate(self._dirs):
-                best = None
-                for roll in self._rolls:
-                    T = look_at(aim + self.distance * u, aim, self._T_bin[:3, 0], roll)
-                    q = self._kin.ik(T, self._q_ref, frame="cam")
-                    if q is None or self._world.robot_collides(q, self._check):
-                        continue
-                    if best is None or np.max(np.abs(q - self._q_ref)) < np.max(np.abs(best.q - self._q_ref)):
-                        best = Viewpoint(i, T, q)
-                if best is not None:
-                    out.append(best)
+            for a, (x, y) in enumerate(self._aims):
+                out += self._cap(a, self._T_bin[:3, :3] @ [x, y, level * self.step] + self._T_bin[:3, 3])
             self._levels[level] = out
         return self._levels[level]
 
+    def _cap(self, a: int, aim: F64) -> list[Viewpoint]:
+        """The reachable, collision-free viewpoints of the cap around `aim` (the a-th), each at its nearest roll."""
+        out = []
+        for i, u in enumerate(self._dirs):
+            best = None
+            for roll in self._rolls:
+                T = look_at(aim + self.distance * u, aim, self._T_bin[:3, 0], roll)
+                q = self._kin.ik(T, self._q_ref, frame="cam")
+                if q is None or self._world.robot_collides(q, self._check):
+                    continue
+                if best is None or np.max(np.abs(q - self._q_ref)) < np.max(np.abs(best.q - self._q_ref)):
+                    best = Viewpoint(a * len(self._dirs) + i, T, q)
+            if best is not None:
+                out.append(best)
+        return out
+
     def follow(self, height: float | None) -> None:
-        """Centre the cap on the heap's top, `height` m over the bin's floor (the last scene's; None: unknown), where
-        `follow_heap` is on and that level has viewpoints: later ones are handed out there."""
+        """Raise the caps' centres to the heap's top, `height` m over the bin's floor (the last scene's; None: unknown),
+        where `follow_heap` is on and that level has viewpoints: later ones are handed out there."""
         if not self.following or height is None:
             return
         level = max(0, int(math.floor(float(height) / self.step)))
@@ -119,15 +131,22 @@ class Viewpoints:
         return len(self.all)
 
     def next(self) -> Viewpoint:
-        """The unused viewpoint farthest from all used ones (the topmost first); a new round when all are used."""
-        fresh = [v for v in self.all if v.index not in self.used]
+        """The next aim's unused viewpoint farthest from all it used (the topmost first); a new round of an aim when
+        all of its are used. An aim without a reachable viewpoint at this level is passed over."""
+        n = len(self._dirs)
+        for _ in range(len(self._aims)):
+            a, self._turn = self._turn, (self._turn + 1) % len(self._aims)
+            if mine := [v for v in self.all if v.index // n == a]:
+                break
+        used = self.used[a]
+        fresh = [v for v in mine if v.index % n not in used]
         if not fresh:  # a new round, away from the last one
-            self.used = self.used[-1:]
-            fresh = [v for v in self.all if v.index not in self.used] or self.all
-        if not self.used:
+            del used[:-1]
+            fresh = [v for v in mine if v.index % n not in used] or mine
+        if not used:
             v = fresh[0]  # the sample nearest the zenith comes first
         else:
-            d = np.linalg.norm(self._dirs[[v.index for v in fresh]][:, None] - self._dirs[self.used][None], axis=2).min(axis=1)
+            d = np.linalg.norm(self._dirs[[v.index % n for v in fresh]][:, None] - self._dirs[used][None], axis=2).min(axis=1)
             v = fresh[int(np.argmax(d))]
-        self.used.append(v.index)
+        used.append(v.index % n)
         return v

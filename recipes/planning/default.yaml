@@ -110,6 +110,10 @@ viewpoints:                # camera poses on a hemisphere over the bin (paper, P
                            #   full heap's top, and most true neighbours failed grasps ran into lay outside it (s19_30)
   follow_quantile: 0.9     # the heap's top: this quantile of the last scene's voxel and target heights (logged: heap_z)
   follow_step: 0.02        # m: ... in levels this high (each level's viewpoints are solved once, ~0.1 s)
+  aims: [[0.0, 0.0]]       # m, bin frame xy: a cap of viewpoints over each (at the heap's top with follow_heap), taken in turn.
+                           #   The view from 0.45 m covers ~0.46 x 0.35 m of a 0.58 m long bin: in s22_def30's last
+                           #   minutes, 19 of 20 early exits had a free grasp in the truth, on a part 0.2-0.26 m along x
+                           #   from the centre, at the image's edge or beyond it, never a target
   samples: 48              # points sampled (Fibonacci) on the spherical cap
   max_tilt_deg: 35         # cap half-angle from the vertical
   rolls_deg: [0, 90, 180, 270]  # camera rolls about its optical axis tried per point; nearest IK wins

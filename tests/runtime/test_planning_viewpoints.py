@@ -102,3 +102,26 @@ def test_following_the_heap_centres_the_cap_on_its_top(cell):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_step": 0.0}), cell.home)
     with pytest.raises(ConfigError, match="follow_heap"):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"follow_heap": "nope"}), cell.home)
+
+
+def test_several_aims_give_a_cap_over_each_handed_out_in_turn(cell):
+    """Each aim (bin frame xy) has its own cap, the working distance from it, raised with the heap; the handout
+    alternates the aims and is farthest-first within each; an aims entry that is no list of points is refused."""
+    aims = [[-0.1, 0.0], [0.1, 0.0]]
+    cfg = OmegaConf.merge(cell.planning.viewpoints, {"aims": aims, "follow_heap": True})
+    vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cfg, cell.home)
+    vps.follow(0.06)
+    n = cfg.samples
+    points = [cell.T_world_bin @ np.array([x, y, vps.level * cfg.follow_step, 1.0]) for x, y in aims]
+    for v in vps.all:
+        aim = points[v.index // n][:3]
+        assert np.linalg.norm(aim - v.T_world_cam[:3, 3]) == pytest.approx(cfg.working_distance)
+        np.testing.assert_allclose(v.T_world_cam[:3, 2], (aim - v.T_world_cam[:3, 3]) / cfg.working_distance, atol=1e-9)
+    assert len({v.index for v in vps.all}) == len(vps) and {v.index // n for v in vps.all} == {0, 1}
+    order = [vps.next() for _ in range(8)]
+    assert [v.index // n for v in order] == [0, 1] * 4
+    single = Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"aims": [aims[0]]}), cell.home)
+    single.follow(0.06)
+    assert [v.index for v in order[::2]] == [single.next().index for _ in range(4)]  # aim 0's own farthest-first
+    with pytest.raises(ConfigError, match="aims"):
+        Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"aims": [0.1, 0.0]}), cell.home)
