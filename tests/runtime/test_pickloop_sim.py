@@ -10,9 +10,15 @@ must say so. Undisturbed, the loop picks the parts and they leave the bin.
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pybullet as pb
 import pytest
+from omegaconf import OmegaConf
 
 from pickalo.runtime.collision import cell_geometry
 from pickalo.runtime.config import compose
@@ -131,6 +137,12 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
     assert len(to_tray) == len(set(to_tray)) and set(to_tray) >= {r["truth"]["part"] for r in att if r["truth"]["landed"] == "tray"}
     assert any(r["truth"]["landed"] == "tray" for r in picked)  # released over it ...
     assert all(r["truth"]["landed"] == "tray" for r in picked if r["truth"]["left_bin"])  # ... as the arm left: none flung
+    # bench/early_exits.py plans each early exit again in the truth and sorts it into one of its four counts.
+    OmegaConf.save(cfg, tmp_path / "run" / "run.yaml", resolve=True)  # as `pickalo run` leaves it
+    out = subprocess.run([sys.executable, "bench/early_exits.py", str(tmp_path / "run")], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).parents[2]).stdout.strip().splitlines()
+    assert len(out) == len(exits) + 1 and f"{len(exits)} early exits planned again in the truth" in out[-1]
+    assert sum(int(n) for n in re.findall(r" (\d+)(?:,|$)", out[-1].split(": ", 1)[1])) == len(exits)
 
 
 def test_save_scenes_is_one_of_three_and_needs_a_run_directory(bundle_b, cache, tmp_path):
