@@ -40,13 +40,12 @@ def main(run: Path) -> None:
     if not exits:
         print(f"bench/early_exits.py: {run} kept no early exit's scene (run it with save_scenes=early_exits or all); not measured")
         return
-    floor = planner.T_world_bin[2, 3]
     counts = {"no pick in the truth either": 0, "a target": 0, "in the image, no target": 0, "outside the image": 0}
     for r in exits:
         scene, extra = Scene.load(run / r["scene"], planner.world.static)
         if "truth_poses" not in extra:
             sys.exit(f"bench/early_exits.py: {r['scene']} holds no truth (not a simulated run)")
-        parts = [Target(int(i), T, 1.0) for i, T in zip(extra["truth_ids"], extra["truth_poses"]) if T[2, 3] > floor - 0.05]
+        parts = [Target(int(i), T, 1.0) for i, T in zip(extra["truth_ids"], extra["truth_poses"])]  # delivered ones are gone
         plan, _ = planner.plan(Scene(parts, scene.static, np.zeros((0, 3)), scene.voxel_size, None), extra["q_start"])
         if plan is None:
             counts["no pick in the truth either"] += 1

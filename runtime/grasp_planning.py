@@ -333,9 +333,10 @@ class GraspPlanner:
             for chunk in chunks:
                 if after is not None:  # resuming: up to `after`, every candidate is passed over
                     at = np.flatnonzero(chunk == after)
-                    stats.skipped += int(at[0]) + 1 if len(at) else len(chunk)
                     if not len(at):
+                        stats.skipped += len(chunk)
                         continue
+                    stats.skipped += int(at[0]) + 1
                     chunk, after = chunk[int(at[0]) + 1:], None
                 t1 = time.perf_counter()
                 # The gripper against the static cell for the whole chunk in one batch, then against the voxels.

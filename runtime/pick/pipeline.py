@@ -243,16 +243,15 @@ class PickPipeline:
         info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels),
                                 "heap_z": None if scene is None else self.heap_top(scene)}
         # The same targets, this view's voxels added to the plan's: the candidates ranked before the plan's fail again.
-        again = None
-        if why is not None and scene is not None:
-            info["after"] = pick.plan.candidate
-            again = self.plan(scene, job, info, after=pick.plan.candidate)
+        again = self.plan(scene, job, info, after=pick.plan.candidate) if why is not None and scene is not None else None
         info["recheck_ms"] = (time.perf_counter() - t) * 1e3
         return StepResult(again, None, info, stale=why)
 
     def plan(self, scene: Scene, job: Job, info: dict[str, Any], after: int | None = None) -> Pick | None:
         """The pick from job.q_start in `scene` (GraspPlanner.plan's `after`), its figures added to `info`."""
         plan, stats = self.planner.plan(scene, job.q_start, after)
+        if after is not None:
+            info["after"] = after
         info.update(candidates=stats.candidates, cut=stats.cut, skipped=stats.skipped, tried=stats.tried, stage1_passed=stats.stage1_passed,
                     failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
