@@ -216,6 +216,10 @@ class GeometricPoseEstimator:
             self.prior_min_score = float(cfg.prior_min_score)
         except (TypeError, ValueError) as e:
             raise ConfigError(f"perception.pose.prior_min_score={cfg.prior_min_score!r}: a score (inf: never from a prior)") from e
+        try:
+            self.coarse_min_score = float(cfg.coarse_min_score)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"perception.pose.coarse_min_score={cfg.coarse_min_score!r}: a score (-inf: every mask's final ICP)") from e
 
     # -- the observed cloud ------------------------------------------------------------
     def observed(self, depth: NDArray[np.float32], K: F64, mask: Mask) -> F64:
@@ -420,7 +424,7 @@ class GeometricPoseEstimator:
             refined += turned
             scores += self.scores(np.stack(turned), depth, K, mask, box)
             best = int(np.argmax([s["score"] for s in scores]))
-        if scores[best]["score"] < float(cfg.coarse_min_score):  # the final ICP would not lift it to min_score
+        if scores[best]["score"] < self.coarse_min_score:  # the final ICP would not lift it to min_score
             return None
         T = self.icp(P_fine, refined[best], int(cfg.icp.iterations))
         s = self.scores(T, depth, K, mask, box)[0]

@@ -149,6 +149,11 @@ def test_a_prior_min_score_that_is_no_number_is_refused():
         make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.prior_min_score=often").pose)
 
 
+def test_a_coarse_min_score_that_is_no_number_is_refused_when_the_estimator_is_built():
+    with pytest.raises(ConfigError, match="coarse_min_score"):
+        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.coarse_min_score=low").pose)
+
+
 def test_a_mask_no_coarse_hypothesis_fits_gets_no_estimate_without_the_final_icp(monkeypatch):
     """The final ICP (the longest step) only ever adds a few hundredths to a score: a mask whose best coarse
     hypothesis scores below coarse_min_score is dropped before it. A well-seen part is kept; the same mask over
