@@ -87,10 +87,11 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
   validate_resolution: 0.01  # rad (max-norm), every motion handed out is re-checked this densely
   cartesian_tolerance: 0.001 # m, the straight approach: joint segments stay this close to the line
   lift_tolerance: 0.005    # m, the same for the lift (the part rises in free space above its place)
-  approach_speed: 0.5      # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
-                           #   x 0.5^2). 0.35 took 0.72 s for 5 cm, 0.5 takes 0.50 s; 0.5 once rammed parts into the heap
-                           #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way
-                           #   (cell physics.wake_force); since, none in 10 oracle minutes (part B, full bin: 737 -> 780 MPPH)
+  approach_speed: 0.7      # fraction of the arm's limits for the approach into the bin (time scaling: accelerations
+                           #   x 0.7^2). 0.35 took 0.72 s for 5 cm, 0.5 0.50 s, 0.7 0.37 s. 0.5 once rammed parts into the heap
+                           #   (4 protective stops in ~50 simulated minutes) while frozen parts did not give way (cell
+                           #   physics.wake_force); since, at 0.7, none in an approach over 40 minutes (s22_aims_appr07,
+                           #   s23_aa30: 991 / 99.4 % and 839 / 97.7 %; their 3 stops came in moves to the pre-grasp)
   lift_speed: 1.0          # ... and for the lift out of it
   shallow_carry_speed: 1.0 # ... and for the lift and the transport of a shallow grasp (grasps.depth_offset's later entries:
                            #   part B's 3 mm of pad across its 5 mm flange rim): 0.5 makes such a pick ~1.2 s longer. Part B,
@@ -110,10 +111,12 @@ viewpoints:                # camera poses on a hemisphere over the bin (paper, P
                            #   full heap's top, and most true neighbours failed grasps ran into lay outside it (s19_30)
   follow_quantile: 0.9     # the heap's top: this quantile of the last scene's voxel and target heights (logged: heap_z)
   follow_step: 0.02        # m: ... in levels this high (each level's viewpoints are solved once, ~0.1 s)
-  aims: [[0.0, 0.0]]       # m, bin frame xy: a cap of viewpoints over each (at the heap's top with follow_heap), taken in turn.
-                           #   The view from 0.45 m covers ~0.46 x 0.35 m of a 0.58 m long bin: in s22_def30's last
-                           #   minutes, 19 of 20 early exits had a free grasp in the truth, on a part 0.2-0.26 m along x
-                           #   from the centre, at the image's edge or beyond it, never a target
+  aims: [[-0.12, 0.0], [0.12, 0.0]]  # m, bin frame xy: a cap of viewpoints over each (at the heap's top with follow_heap), taken
+                           #   in turn. The view from 0.45 m covers ~0.46 x 0.35 m of a 0.58 m long bin. With one aim at the
+                           #   centre, early exits rose to 25 % after minute 20 (s22_def30: 843 MPPH, 98.4 %, 9.3 % over 30
+                           #   minutes); in all 44 the truth had a free grasp, 28 on parts outside the image (0.2-0.26 m
+                           #   along x). Two aims at +-0.12 m: 886 / 95.9 % / 4.7 % (s22_aims30), 839 / 97.7 % / 4.0 % with
+                           #   approach_speed 0.7 (s23_aa30, its robot waiting 330 s for compute), no late rise in either
   samples: 48              # points sampled (Fibonacci) on the spherical cap
   max_tilt_deg: 35         # cap half-angle from the vertical
   rolls_deg: [0, 90, 180, 270]  # camera rolls about its optical axis tried per point; nearest IK wins

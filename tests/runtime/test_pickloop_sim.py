@@ -84,7 +84,9 @@ def held_part(run):
 
 
 def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
-    cfg = recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0", "save_scenes=all")
+    # One aim at the centre: in 8 parts' scenes of 3 targets and a voxel or two, one voxel of depth noise by a wall, which
+    # a view aimed at the bin's end sees more of, put the heap's 0.9 quantile 7 cm above the truth's (checked below).
+    cfg = recipe(bundle_b, cache, tmp_path / "run", "parts=8", "minutes=1.0", "save_scenes=all", "planning.viewpoints.aims=[[0.0,0.0]]")
     s, rec, removed, left = run_loop(cfg)
     # Every scene planned in was left as it was planned: an early exit's (the first frame's, at least: no track is
     # confirmed in one view) plans nothing again, a pick's plans a pick again (bench/replan.py times them).

@@ -14,6 +14,8 @@ from pickalo.runtime.viewpoints import Viewpoints, cap_directions
 
 from planning_cell import make_cell
 
+CENTRE = {"aims": [[0.0, 0.0]]}  # one cap over the bin's centre: what the cap's own tests look at (the recipe has two)
+
 
 @pytest.fixture(scope="module")
 def cell():
@@ -33,7 +35,7 @@ def test_cap_directions_cover_the_cap_top_first():
 
 @pytest.mark.parametrize("distance", [0.45, 0.8])
 def test_every_kept_viewpoint_is_reachable_collision_free_and_looks_at_the_bin(cell, distance):
-    cfg = OmegaConf.merge(cell.planning.viewpoints, {"working_distance": distance, "max_tilt_deg": 50})
+    cfg = OmegaConf.merge(cell.planning.viewpoints, CENTRE, {"working_distance": distance, "max_tilt_deg": 50})
     vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cfg, cell.home)
     centre = cell.T_world_bin[:3, 3]
     assert 0 < len(vps) <= cfg.samples
@@ -50,7 +52,7 @@ def test_every_kept_viewpoint_is_reachable_collision_free_and_looks_at_the_bin(c
 
 
 def test_viewpoints_come_farthest_first_and_reacquisition_takes_the_next(cell):
-    vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cell.planning.viewpoints, cell.home)
+    vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cell.planning.viewpoints, CENTRE), cell.home)
     pos = {v.index: v.T_world_cam[:3, 3] for v in vps.all}
     order = [vps.next().index for _ in range(len(vps))]
     assert sorted(order) == sorted(pos) and order[0] == vps.all[0].index
@@ -75,7 +77,7 @@ def test_following_the_heap_centres_the_cap_on_its_top(cell):
     """With follow_heap the cap's centre rises to the heap's top over the bin centre, in follow_step levels: every
     viewpoint then lies the working distance from it and looks at it; the handout goes on farthest-first over the cap's
     directions. Without it, or without a height, the cap stays on the floor."""
-    cfg = OmegaConf.merge(cell.planning.viewpoints, {"follow_heap": True, "follow_step": 0.02})
+    cfg = OmegaConf.merge(cell.planning.viewpoints, CENTRE, {"follow_heap": True, "follow_step": 0.02})
     vps = Viewpoints(cell.kin, cell.world, cell.T_world_bin, cfg, cell.home)
     floor = list(vps.all)
     first = vps.next()
