@@ -122,6 +122,19 @@ def compute_timer(clock: str) -> Callable[[], float]:
     raise ConfigError(f"compute_clock={clock!r}: wall or thread")
 
 
+def detection_threshold(value: Any) -> float | None:
+    """The run recipe's perceive.score_threshold, checked: a score in (0, 1], or None for the bundle detector's own."""
+    if value is None:
+        return None
+    try:
+        t = float(value)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"perceive.score_threshold={value!r}: a detection score in (0, 1], or null (the bundle's)") from e
+    if not 0 < t <= 1:
+        raise ConfigError(f"perceive.score_threshold={t}: a detection score in (0, 1], or null (the bundle's)")
+    return t
+
+
 SAVE_SCENES = ("none", "early_exits", "all")
 
 
@@ -174,7 +187,7 @@ def build(cfg: Any) -> Run:
             # The truth of the last capture: the loop never captures while a job on another frame is in flight.
             segmenter = OracleSegmenter(lambda: sim.truth().mask, int(cfg.oracle_min_pixels))
         else:
-            segmenter = MaskRCNNSegmenter.from_bundle(bundle, device=cfg.device)
+            segmenter = MaskRCNNSegmenter.from_bundle(bundle, detection_threshold(cfg.perceive.score_threshold), cfg.device)
         p = cfg.perception
         static, T_world_bin, _ = cell_geometry(cfg.cell)
         seed = int(cfg.planning.seed)

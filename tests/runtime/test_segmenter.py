@@ -9,7 +9,8 @@ from safetensors.torch import save_file
 
 from pickalo.runtime.bundle import load_bundle
 from pickalo.runtime.config import compose, to_plain
-from pickalo.runtime.errors import BundleError, InputError
+from pickalo.runtime.errors import BundleError, ConfigError, InputError
+from pickalo.runtime.pick.build import detection_threshold
 from pickalo.runtime.files import write_json
 from pickalo.runtime.segmenter import MaskRCNNSegmenter, Segmenter, build_maskrcnn
 from pickalo.tooling.bundle import write_bundle
@@ -65,3 +66,23 @@ def test_segmenter_refuses_a_bad_image(tmp_path, sample_parts):
     seg = MaskRCNNSegmenter.from_bundle(make_bundle(tmp_path, build_maskrcnn(cfg), cfg, sample_parts["part_a"]), device="cpu")
     with pytest.raises(InputError, match="uint8 RGB"):
         seg.segment(np.zeros((96, 128), np.float32))
+
+
+def test_the_run_recipe_sets_the_detection_threshold(tmp_path, sample_parts):
+    """perceive.score_threshold keeps exactly the bundle detector's detections that score at least that (null: the
+    bundle's own threshold); a value outside (0, 1] or no number is refused."""
+    cfg = detector_config(score_floor=0.0, score_threshold=0.0)
+    torch.manual_seed(3)
+    model = build_maskrcnn(cfg).eval()
+    with torch.no_grad():
+        model.roi_heads.box_predictor.cls_score.bias.copy_(torch.tensor([-4.0, 4.0]))
+    bundle = make_bundle(tmp_path, model, cfg, sample_parts["part_a"])
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    every = MaskRCNNSegmenter.from_bundle(bundle, detection_threshold(None), "cpu").segment(rgb).scores
+    t = float(np.median(every))
+    kept = MaskRCNNSegmenter.from_bundle(bundle, detection_threshold(t), "cpu").segment(rgb).scores
+    assert 0 < len(kept) < len(every)
+    np.testing.assert_allclose(np.sort(kept), np.sort(every[every >= t]), rtol=1e-5)
+    for bad in (0.0, 1.5, "high"):
+        with pytest.raises(ConfigError, match="score_threshold"):
+            detection_threshold(bad)
