@@ -48,6 +48,6 @@ test-fast:
 	$(PY) -m pytest -n 2 --dist loadgroup -m "not slow" tests $(ARGS)
 
 # Each bench/*.py prints its figures; ONLY=grasps runs bench/grasps.py alone; RUN=DIR: the run bench/replan.py plans again
-# and bench/early_exits.py plans in the truth.
+# and bench/early_exits.py plans in the truth; bench/detector_recall.py renders its views again.
 bench:
 	@set -e; for f in $(if $(ONLY),bench/$(ONLY).py,bench/*.py); do echo "== $$f"; RUN=$(RUN) $(PY) $$f; done

@@ -74,6 +74,34 @@ def run_loop(cfg, hook=None, status=None):
         run.close()
 
 
+def with_detector(bundle, dest: Path) -> Path:
+    """A copy of `bundle` holding an untrained Mask R-CNN (its threshold 0.5) biased to detect: for the detector
+    bench's plumbing, not its figures."""
+    import shutil
+
+    import torch
+    from safetensors.torch import save_file
+
+    from pickalo.runtime.config import to_plain
+    from pickalo.runtime.files import read_json, sha256_file, write_json
+    from pickalo.runtime.segmenter import CONFIG, WEIGHTS, build_maskrcnn
+
+    shutil.copytree(bundle.root, dest)
+    det = {**to_plain(compose("object", []).train.model), "num_classes": 2, "min_size": 96, "max_size": 128,
+           "image_size": [128, 96], "score_floor": 0.0, "score_threshold": 0.5}
+    torch.manual_seed(3)
+    model = build_maskrcnn(det).eval()
+    with torch.no_grad():
+        model.roi_heads.box_predictor.cls_score.bias.copy_(torch.tensor([-1.0, 1.0]))
+    (dest / WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(dest / WEIGHTS))
+    write_json(dest / CONFIG, det)
+    manifest = read_json(dest / "bundle.json")
+    manifest["files"].update({rel: sha256_file(dest / rel) for rel in (WEIGHTS, CONFIG)})
+    write_json(dest / "bundle.json", manifest)
+    return dest
+
+
 def held_part(run):
     """Ground truth: the id of the part nearest the TCP, and its distance (m)."""
     w = run.sim.world
@@ -145,6 +173,18 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
                          check=True, cwd=Path(__file__).parents[2]).stdout.strip().splitlines()
     assert len(out) == len(exits) + 1 and f"{len(exits)} early exits planned again in the truth" in out[-1]
     assert sum(int(n) for n in re.findall(r" (\d+)(?:,|$)", out[-1].split(": ", 1)[1])) == len(exits)
+    # bench/detector_recall.py renders the same views again for a detector: here the same part's bundle with an untrained
+    # one biased to detect (its own threshold 0.5), as the run's recipe names it. One line a view (every 60th and every
+    # early exit's), then one a threshold: the lower, the more masks, and no fewer parts found.
+    OmegaConf.save(OmegaConf.merge(cfg, {"bundle": str(with_detector(bundle_b, tmp_path / "bundle"))}), tmp_path / "run" / "run.yaml")
+    out = subprocess.run([sys.executable, "bench/detector_recall.py", str(tmp_path / "run")], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).parents[2]).stdout.strip().splitlines()
+    logged = [r for r in rec if r.get("scene")]
+    views = [r for k, r in enumerate(logged) if k % 60 == 0 or r["kind"] == "early_exit"]
+    assert len(out) == len(views) + 1 + 4 and f"{len(views)} views" in out[len(views)]
+    assert out[len(views) + 1].startswith("  score >= 0.5 (the run):")
+    found, per_view = zip(*[map(float, re.findall(r": (\d+)%, (\d+) masks", line)[0]) for line in out[-4:]])
+    assert list(found) == sorted(found) and list(per_view) == sorted(per_view) and per_view[-1] > 0
 
 
 def test_save_scenes_is_one_of_three_and_needs_a_run_directory(bundle_b, cache, tmp_path):
