@@ -71,12 +71,11 @@ def main(run: Path) -> None:
             frac = visible_fraction(model, truth, tr.mask, extra["T_world_cam"], K)
             clear = [pid for pid, f in frac.items() if f >= VISIBLE and (tr.mask == pid).sum() >= MIN_PX]
             parts += len(clear)
-            for i, t in enumerate(ths):
-                m = inst.masks[inst.scores >= t]
-                masks[i] += len(m)
-                hits[i] += sum(found(m, tr.mask == pid) for pid in clear)
+            kept = [inst.masks[inst.scores >= t] for t in ths]
+            masks += [len(m) for m in kept]
+            hits += [sum(found(m, tr.mask == pid) for pid in clear) for m in kept]
             print(f"  {r['scene']} ({r['kind']}, minute {r['t'] / 60:.1f}): {len(clear)} clear parts, "
-                  + ", ".join(f"{int(((inst.scores >= t)).sum())} masks at {t}" for t in ths), flush=True)
+                  + ", ".join(f"{len(m)} masks at {t}" for m, t in zip(kept, ths)), flush=True)
     finally:
         sim.close()
     print(f"{run}: {len(views)} views, {parts} parts >= {VISIBLE:.0%} visible; found by a mask (IoU >= {IOU}):")

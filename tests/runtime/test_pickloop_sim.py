@@ -11,6 +11,7 @@ must say so. Undisturbed, the loop picks the parts and they leave the bin.
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,17 +19,22 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 import pytest
+import torch
 from omegaconf import OmegaConf
+from safetensors.torch import save_file
 
+from pickalo.runtime.bundle import MANIFEST
 from pickalo.runtime.collision import cell_geometry
-from pickalo.runtime.config import compose
+from pickalo.runtime.config import compose, to_plain
 from pickalo.runtime.errors import ConfigError
+from pickalo.runtime.files import read_json, sha256_file, write_json
 from pickalo.runtime.geometry import transform
 from pickalo.runtime.pick.build import build, make_planner
 from pickalo.runtime.pick.loop import LoopConfig, PickLoop, Stop
 from pickalo.runtime.pick.runlog import RunLog, read_runlog
 from pickalo.runtime.pick.worker import Job
 from pickalo.runtime.scene import Scene
+from pickalo.runtime.segmenter import CONFIG, WEIGHTS, build_maskrcnn
 from pickalo.runtime.viewpoints import Viewpoint
 
 pytestmark = pytest.mark.slow
@@ -77,15 +83,6 @@ def run_loop(cfg, hook=None, status=None):
 def with_detector(bundle, dest: Path) -> Path:
     """A copy of `bundle` holding an untrained Mask R-CNN (its threshold 0.5) biased to detect: for the detector
     bench's plumbing, not its figures."""
-    import shutil
-
-    import torch
-    from safetensors.torch import save_file
-
-    from pickalo.runtime.config import to_plain
-    from pickalo.runtime.files import read_json, sha256_file, write_json
-    from pickalo.runtime.segmenter import CONFIG, WEIGHTS, build_maskrcnn
-
     shutil.copytree(bundle.root, dest)
     det = {**to_plain(compose("object", []).train.model), "num_classes": 2, "min_size": 96, "max_size": 128,
            "image_size": [128, 96], "score_floor": 0.0, "score_threshold": 0.5}
@@ -96,9 +93,9 @@ def with_detector(bundle, dest: Path) -> Path:
     (dest / WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(dest / WEIGHTS))
     write_json(dest / CONFIG, det)
-    manifest = read_json(dest / "bundle.json")
+    manifest = read_json(dest / MANIFEST)
     manifest["files"].update({rel: sha256_file(dest / rel) for rel in (WEIGHTS, CONFIG)})
-    write_json(dest / "bundle.json", manifest)
+    write_json(dest / MANIFEST, manifest)
     return dest
 
 
