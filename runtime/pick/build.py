@@ -180,6 +180,7 @@ def build(cfg: Any) -> Run:
 
     model = PartModel.from_bundle(bundle)
     scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
+    threshold = detection_threshold(cfg.perceive.score_threshold)  # and this one
     sim = SimCell(cfg, bundle, seed=cfg.seed, parts=cfg.parts)
     try:
         camera, robot, gripper = sim.camera, sim.robot, sim.gripper
@@ -187,7 +188,7 @@ def build(cfg: Any) -> Run:
             # The truth of the last capture: the loop never captures while a job on another frame is in flight.
             segmenter = OracleSegmenter(lambda: sim.truth().mask, int(cfg.oracle_min_pixels))
         else:
-            segmenter = MaskRCNNSegmenter.from_bundle(bundle, detection_threshold(cfg.perceive.score_threshold), cfg.device)
+            segmenter = MaskRCNNSegmenter.from_bundle(bundle, threshold, cfg.device)
         p = cfg.perception
         static, T_world_bin, _ = cell_geometry(cfg.cell)
         seed = int(cfg.planning.seed)
