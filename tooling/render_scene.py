@@ -3,7 +3,7 @@
 `python -m pickalo.tooling.render_scene JOB.json SCENE_ID OUT_DIR` builds a table with a
 eurobox, drops N instances of the part (and optional distractors) into it with
 BlenderProc's rigid-body physics, randomises metal materials and lights, renders the
-views from a hemisphere over the bin with the D435i intrinsics and writes the scene in
+views from a hemisphere over the heap's top with the D435i intrinsics and writes the scene in
 BOP format into OUT_DIR (rgb, depth, scene_gt, scene_camera through BlenderProc's
 `write_bop`; mask, mask_visib, scene_gt_info and COCO annotations computed in bop_gt).
 `_shard.json` is written last: a directory without it is not a finished shard.
@@ -58,7 +58,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
 
 
 def camera_poses(rng: np.random.Generator, cfg: dict[str, Any], target: np.ndarray, n: int) -> list[np.ndarray]:
-    """n views on a hemisphere sector over the bin at the camera's working distance."""
+    """n views on a hemisphere sector over `target` (the heap's top) at the camera's working distance."""
     c = cfg["camera"]
     poses = []
     for _ in range(n):
@@ -69,6 +69,15 @@ def camera_poses(rng: np.random.Generator, cfg: dict[str, Any], target: np.ndarr
         eye = aim + d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         poses.append(look_at(eye, aim, np.deg2rad(rng.uniform(-c["roll_deg"], c["roll_deg"]))))
     return poses
+
+
+def heap_top(parts: list, part: trimesh.Trimesh, floor: float, quantile: float) -> float:
+    """The heap's top over the bin's floor centre (world z): `quantile` of the dropped parts' highest points.
+
+    The runtime aims its views at the heap's top the same way (planning.viewpoints.follow_quantile of the scene's
+    surface heights), so a full bin is seen from the working distance here as there, not from the floor's."""
+    top = [(np.asarray(obj.get_local2world_mat())[2, :3] @ part.vertices.T).max() + obj.get_location()[2] for obj in parts]
+    return max(floor, float(np.quantile(top, quantile)))
 
 
 def eurobox(outer: list[float], wall: float, floor: float) -> trimesh.Trimesh:
@@ -207,10 +216,11 @@ def render_scene(job: dict[str, Any], scene_id: int, out: Path) -> dict[str, Any
     init(bproc, int(job["threads"]))
 
     parts = build_scene(bproc, rng, cfg, part, int(job["object_id"]))
+    aim = np.array([0.0, 0.0, heap_top(parts, part, cfg["bin"]["floor"], float(cfg["camera"]["aim_quantile"]))])
     t_scene = time.perf_counter()
     K, w, h = intrinsics(cfg["camera"], float(cfg["resolution_scale"]))
     bproc.camera.set_intrinsics_from_K_matrix(K, w, h, clip_start=0.05, clip_end=5.0)
-    for T_world_cam in camera_poses(rng, cfg, np.array([0.0, 0.0, cfg["bin"]["floor"]]), int(cfg["views_per_scene"])):
+    for T_world_cam in camera_poses(rng, cfg, aim, int(cfg["views_per_scene"])):
         bproc.camera.add_camera_pose(T_world_cam @ CV_TO_BLENDER)
 
     bproc.renderer.set_max_amount_of_samples(int(cfg["samples"]))

@@ -70,6 +70,9 @@ def render_all(ctx: StageContext, cfg: dict[str, Any], mesh: Path) -> Path:
     n = int(cfg["scenes"])
     if n < 2 or not 1 <= int(cfg["val_scenes"]) < n:
         raise ConfigError(f"synth.scenes={n}, synth.val_scenes={cfg['val_scenes']}: need 1 <= val_scenes < scenes")
+    q = cfg["camera"]["aim_quantile"]
+    if isinstance(q, bool) or not isinstance(q, int | float) or not 0.0 <= q <= 1.0:
+        raise ConfigError(f"synth.camera.aim_quantile={q!r}: need a number in [0, 1] (a quantile of the parts' heights)")
     key = shard_key(cfg, sha256_file(mesh), int(ctx.cfg.seed))
     cache = Path(ctx.cfg.work_dir) / ctx.object_name / ".synth-shards" / key
     (cache / "logs").mkdir(parents=True, exist_ok=True)

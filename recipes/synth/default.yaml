@@ -16,10 +16,12 @@ camera:                  # Intel RealSense D435i colour stream, 640x480
   fy: 615.0
   cx: 319.5
   cy: 239.5
-  distance: [0.38, 0.52]   # m from the aim point (runtime: planning.viewpoints.working_distance 0.45 from the heap's top,
-                           #   follow_heap: 0.52-0.61 m from the floor in a full bin of part B; not retrained for it yet)
+  distance: [0.38, 0.52]   # m from the aim point (runtime: planning.viewpoints.working_distance 0.45)
+  aim_quantile: 0.9        # the aim point's height: this quantile of the dropped parts' highest points (the heap's top,
+                           #   as the runtime's follow_heap aims at viewpoints.follow_quantile of the surface heights)
   elevation_deg: [55, 90]  # hemisphere cap over the bin (runtime: max_tilt_deg 35)
-  target_jitter: 0.08      # m; the aim point wanders this far around the bin's inner floor centre
+  target_jitter: 0.14      # m; the aim point wanders this far around the heap's top over the bin's centre (runtime: two
+                           #   caps over +-0.12 m along the bin, planning.viewpoints.aims)
   roll_deg: 180            # the wrist camera can be rolled freely about its axis
 
 bin:                     # eurobox 60 x 40 x 22 cm on a table (as the simulated cell's)
@@ -31,8 +33,15 @@ table:
   size: 2.0
   material: {hue: [0.0, 1.0], saturation: [0.0, 0.4], value: [0.1, 0.9], metallic: [0.0, 0.2], roughness: [0.3, 1.0], specular: [0.1, 0.6]}
 
-fill: [0.1, 1.0]         # parts per scene, in layers: 1.0 = the bin floor's area / the part's footprint
-max_instances: 150
+fill: [0.1, 2.5]         # parts per scene, in layers: 1.0 = the bin floor's area / the part's footprint. From above,
+                         #   2.5 layers look like the runtime's full bin of part B (3.8 layers, 642 parts); the drop's
+                         #   physics costs ~n^2 (part B: 361 parts 219 s, 146 parts 22 s on one core). Part B's detector
+                         #   from scenes of <= 1 layer aimed at the floor found 55 % of the clearly visible parts of the
+                         #   simulated cell's views (bench/detector_recall.py on s23_aa30), 59 % from these (synth 22 min,
+                         #   train 36 min; 30 simulated minutes, s24_dense30: early exits 2.2 % against 4.0 %). In their
+                         #   own validation views they found 85 % and 82 %: the gap left is between Cycles' images and
+                         #   the simulated cell's ray-cast shading
+max_instances: 450
 part_density: 7850.0     # kg/m^3 for the physics (steel)
 part_material:           # industrial metal: bright, metallic, rough to polished
   hue: [0.0, 1.0]

@@ -19,6 +19,7 @@ import trimesh
 
 from pickalo.runtime.bundle import load_bundle
 from pickalo.runtime.config import compose
+from pickalo.runtime.errors import ConfigError
 from pickalo.runtime.files import read_json, write_json
 from pickalo.runtime.geometry import apply, inverse, transform
 from pickalo.runtime.segmenter import MaskRCNNSegmenter
@@ -157,6 +158,34 @@ def test_finished_shards_are_reused_and_a_crash_touches_no_other(tiny, tmp_path)
     assert (bad / "logs" / "000005.log").read_text().count("== scene 5, attempt") == 2
     assert {p: p.stat().st_mtime_ns for p in cache.rglob("*.png")} == before
     assert synth_meta["files"]
+
+
+def test_views_are_aimed_at_the_heaps_top(tiny, tmp_path):
+    """A camera straight over the bin centre at distance d sits d over the heap's top (the 0.9 quantile of the
+    parts' highest points, from the written gt poses), not over the floor, as the runtime's follow_heap views do."""
+    job = read_json(Path(read_json(tiny["work"] / "synth" / "synth.json")["shard_cache"]) / "job.json")
+    synth = job["synth"]
+    synth["camera"].update(distance=[0.3, 0.3], elevation_deg=[90, 90], target_jitter=0.0)
+    synth.update(fill=[0.6, 0.6], views_per_scene=1, distractors={**synth["distractors"], "count": [0, 0]})
+    write_json(tmp_path / "job.json", job)
+    assert render_shard(tmp_path / "job.json", 3) == "rendered"
+    d = tmp_path / "000003"
+    gt, cam = read_json(d / "scene_gt.json")["0"], read_json(d / "scene_camera.json")["0"]
+    T_world_cam = inverse(transform(np.array(cam["cam_R_w2c"]).reshape(3, 3), np.array(cam["cam_t_w2c"]) / 1000.0))
+    tops = [apply(T_world_cam @ transform(np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"]) / 1000.0),
+                  tiny["bundle"].mesh.vertices)[:, 2].max() for g in gt]
+    top, floor = np.quantile(tops, 0.9), synth["bin"]["floor"]
+    assert len(gt) >= 5 and top > floor + 0.01  # aimed at the floor, the camera would sit > 1 cm lower
+    assert T_world_cam[2, 3] == pytest.approx(top + 0.3, abs=1e-3)
+
+
+@pytest.mark.parametrize("q", [1.5, -0.1, "top"])
+def test_an_aim_quantile_outside_0_1_is_refused_before_rendering(tiny, tmp_path, q):
+    cfg = compose("object", [f"obj={tiny['src']}", f"work_dir={tmp_path}", *TINY, f"synth.camera.aim_quantile={q}"])
+    cfg.name = "part_a"
+    with pytest.raises(ConfigError, match="aim_quantile"):
+        run_stages(cfg, tiny["src"], log=lambda *a, **k: None)
+    assert not list(tmp_path.rglob("job.json"))
 
 
 def test_training_lowers_the_loss_and_overfits_its_images(tiny):
