@@ -72,8 +72,9 @@ perceive:                # per view, in the masked-time worker
                          #   early exits in 22-45 % of such frames (1-3 % with 60), as much time lost again
                          #   (part B, 30 min, Mask R-CNN: 17 of 27 early exits)
   score_threshold: null  # the Mask R-CNN's detections kept from this score (null: the bundle's detector/config.json, 0.5).
-                         #   Part B's quick-profile detector, 10 views of s23_aa30 re-rendered: of the parts >= 80 % visible
-                         #   a mask (IoU >= 0.5) found 54 % at 0.5 (65 masks a view), 59 % at 0.4, 63 % at 0.3 (82), 66 % at 0.2
+                         #   Part B's session-23 detector, 10 views of s23_aa30 re-rendered: of the parts >= 80 % visible
+                         #   a mask (IoU >= 0.5) found 54 % at 0.5 (65 masks a view), 59 % at 0.4, 63 % at 0.3 (82), 66 % at 0.2;
+                         #   today's (dense synthetic heaps), 27 views: 59 % at 0.5 (74), 63 %, 66 % (93), 69 %
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop

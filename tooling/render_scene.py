@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 
 from pickalo.runtime.files import write_json
-from pickalo.runtime.geometry import axis_angle, random_rotation, transform
+from pickalo.runtime.geometry import apply, axis_angle, random_rotation, transform
 from pickalo.tooling import bop_gt
 from pickalo.tooling.blender import finish, import_blenderproc, init, mesh_object
 
@@ -76,7 +76,7 @@ def heap_top(parts: list, part: trimesh.Trimesh, floor: float, quantile: float) 
 
     The runtime aims its views at the heap's top the same way (planning.viewpoints.follow_quantile of the scene's
     surface heights), so a full bin is seen from the working distance here as there, not from the floor's."""
-    top = [(np.asarray(obj.get_local2world_mat())[2, :3] @ part.vertices.T).max() + obj.get_location()[2] for obj in parts]
+    top = [apply(np.asarray(obj.get_local2world_mat()), part.vertices)[:, 2].max() for obj in parts]
     return max(floor, float(np.quantile(top, quantile)))
 
 
