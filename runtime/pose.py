@@ -42,7 +42,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError, InputError
@@ -50,6 +49,7 @@ from pickalo.runtime.geometry import F64, inverse, rotation_about
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.symmetric import centre, rotation_distance
+from pickalo.runtime.symmetry import SymmetryGroup
 
 Mask = NDArray[np.bool_]
 
@@ -101,12 +101,35 @@ def voxel_subsample(points: F64, size: float, normals: F64 | None = None) -> NDA
 
 
 def _exp(xi: F64) -> F64:
-    """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v]."""
+    """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v] (Rodrigues; scipy's
+    Rotation costs ~50 us a call of fixed overhead, and the ICP calls this every iteration)."""
+    w = xi[:, :3]
+    th = np.sqrt(np.einsum("hi,hi->h", w, w))
+    small = th < 1e-12
+    k = w / np.where(small, 1.0, th)[:, None]
+    K = np.zeros((len(xi), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
     T = np.zeros((len(xi), 4, 4))
-    T[:, :3, :3] = Rotation.from_rotvec(xi[:, :3]).as_matrix()
+    T[:, :3, :3] = np.eye(3) + np.sin(th)[:, None, None] * K + (1.0 - np.cos(th))[:, None, None] * (K @ K)
     T[:, :3, 3] = xi[:, 3:]
     T[:, 3, 3] = 1.0
     return T
+
+
+def symmetry_twists(group: SymmetryGroup) -> F64:
+    """(k, 6) unit twists (w, v) of the turns about the group's continuous axes, in the object frame: x -> R x + v
+    turning about the line through c along a is w = a, v = c x a to first order. Such a step moves no surface."""
+    return np.array([np.r_[a, np.cross(np.asarray(c.offset, dtype=np.float64), a)]
+                     for c in group.continuous for a in [np.asarray(c.axis, dtype=np.float64)]]).reshape(-1, 6)
+
+
+def without_turns(xi: F64, twists: F64) -> F64:
+    """(H, 6) ICP steps less their turns about the symmetry axes (twists from symmetry_twists; a sphere's axes
+    are orthogonal, so one projection after another is the whole)."""
+    for g in twists:
+        xi = xi - np.outer(xi[:, :3] @ g[:3], g)
+    return xi
 
 
 def _rot_to_x(n: F64) -> F64:
@@ -211,6 +234,8 @@ class GeometricPoseEstimator:
         pts, nrm = model.surface_samples(int(cfg.icp.model_points), seed + 1)
         self.icp_samples = np.concatenate([pts, nrm], axis=1)  # (M, 6): point and normal, one gather in the ICP
         self.grid = NearestGrid(pts, int(cfg.grid_cells), cfg.icp.max_distance * model.diameter)
+        self.turn_twists = symmetry_twists(model.symmetry)  # the ICP's steps along these do not count to its convergence
+        self.reach = float(np.linalg.norm(np.asarray(model.mesh.vertices), axis=1).max())  # m, the model's farthest point
         self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
         try:
             self.prior_min_score = float(cfg.prior_min_score)
@@ -317,6 +342,12 @@ class GeometricPoseEstimator:
         return [reps[i] for i in best]
 
     # -- refinement and scoring ------------------------------------------------------------
+    def step_size(self, xi: F64) -> F64:
+        """(H,) m: how far an ICP step (H, 6) moves a model point at most, its turn about a continuous symmetry axis
+        left out (that moves no surface: on a symmetric part the ICP wanders along it and never settles)."""
+        x = without_turns(xi, self.turn_twists)
+        return np.linalg.norm(x[:, 3:], axis=1) + np.linalg.norm(x[:, :3], axis=1) * self.reach
+
     def icp(self, P: F64, T_cam_obj: F64, iterations: int) -> F64:
         """Trimmed point-to-plane ICP of observed points P (cam frame) from one pose (4, 4) or
         several at once (H, 4, 4), all hypotheses in the same array operations; returns T_cam_obj.
@@ -324,7 +355,8 @@ class GeometricPoseEstimator:
         Correspondences: the nearest model sample (grid lookup) within `max_distance`, on the
         side of the model the camera sees, the `trim` nearest kept. Each step solves the
         Gauss-Newton normal equations of the rows J = [x x n, n] with Marquardt damping, so
-        directions the view leaves unconstrained (sliding on a face) take small steps.
+        directions the view leaves unconstrained (sliding on a face) take small steps. It stops once
+        a step moves no model point farther than `converged` (step_size).
         """
         c = self.cfg.icp
         single = np.ndim(T_cam_obj) == 2
@@ -353,7 +385,7 @@ class GeometricPoseEstimator:
             A[:, diag, diag] += 1e-12
             xi = np.linalg.solve(A, -b[..., None])[..., 0]
             T_oc = _exp(xi) @ T_oc
-            if np.abs(xi).max() < c.converged:
+            if self.step_size(xi).max() < c.converged:
                 break
         T = inverse(T_oc)
         return T[0] if single else T

@@ -57,7 +57,9 @@ pose:
                          # edge points that undo sliding on a face
     max_distance: 0.15   # of the diameter: correspondences farther are dropped
     damping: 0.1         # Marquardt damping: the diagonal of the normal equations x (1 + this)
-    converged: 1.0e-5    # stop when the update is smaller (rad / m)
+    converged: 5.0e-5    # m: stop when a step moves no model point farther than this (its turn about a continuous symmetry axis,
+                         #   which moves no surface, left out: part B's final ICP wandered about its axis and ran all 25 iterations;
+                         #   now ~14, the poses within 0.2 deg and 0.07 mm at p99 of those 25 at 1e-5 rad / m)
   score:
     stride: 2            # px; every n-th pixel of the mask's box is ray cast
     max_rays: 1500

@@ -183,3 +183,68 @@ def test_a_mask_no_coarse_hypothesis_fits_gets_no_estimate_without_the_final_icp
     calls.clear()
     never = counted(make_pose_estimator(model, sb.perception_cfg("perception.pose.coarse_min_score=inf").pose))
     assert never.estimate(v.rgb, v.depth, v.K, [mask]) == [] and final not in calls
+
+
+def test_the_icp_step_exponential_is_the_rotation_vector_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from pickalo.runtime.pose import _exp
+
+    xi = np.random.default_rng(0).normal(size=(50, 6)) * [1.0, 1.0, 1.0, 0.01, 0.01, 0.01]
+    xi[0] = 0.0  # no turn at all
+    xi[1, :3] = [1e-13, 0.0, 0.0]  # below the cutoff
+    T = _exp(xi)
+    assert np.allclose(T[:, :3, :3], Rotation.from_rotvec(xi[:, :3]).as_matrix(), atol=1e-12)
+    assert np.array_equal(T[:, :3, 3], xi[:, 3:]) and np.array_equal(T[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (50, 1)))
+
+
+def test_an_icp_step_counts_what_it_moves_the_part_less_its_turn_about_a_symmetry_axis():
+    """A turn about part B's axis (here through an offset point) moves no surface: size 0. A pure translation counts
+    its length; a turn about a perpendicular axis its angle times the model's reach. A part with no continuous axis
+    counts every turn."""
+    model = sb.sample_model("part_b")
+    off = np.array([0.0, 0.0, 0.01])
+    shifted = sb.PartModel("b_offset", model.mesh, SymmetryGroup((), (ContinuousAxis((0.0, 0.0, 1.0), tuple(off)),)))
+    est = make_pose_estimator(shifted, sb.perception_cfg().pose)
+    reach = np.linalg.norm(model.mesh.vertices, axis=1).max()
+    turn = np.r_[0.0, 0.0, 0.3, np.cross(off, [0.0, 0.0, 0.3])]  # w = 0.3 a, v = c x w
+    slide = np.r_[0.0, 0.0, 0.0, 0.003, -0.004, 0.0]
+    tilt = np.r_[0.02, 0.0, 0.0, 0.0, 0.0, 0.0]
+    size = est.step_size(np.stack([turn, slide, tilt, turn + slide]))
+    assert size == pytest.approx([0.0, 0.005, 0.02 * reach, 0.005], abs=1e-12)
+    plain = make_pose_estimator(sb.sample_model("part_c"), sb.perception_cfg().pose)
+    assert plain.step_size(turn[None])[0] > 0.3 * 0.01
+
+
+def test_the_icp_of_a_symmetric_part_settles_before_its_iteration_cap():
+    """Part B's ICP used to wander about the axis (steps of ~0.02 rad that move no surface) and run every iteration.
+    From a pose 2 deg and 1.5 mm off, on noise-free depth, it now stops early, within 0.1 mm and 0.2 deg of where the
+    full 60 iterations take it, and nearer the truth than it started."""
+    import pickalo.runtime.pose as pose
+
+    model = sb.sample_model("part_b")
+    rng = np.random.default_rng(3)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 6, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng, noise=0.0)
+    i = int(np.argmax(v.visib))
+    truth = inverse(v.T_world_cam) @ scene.poses[i]
+    nudge = rotation_about([1.0, 0.0, 0.0], np.deg2rad(2.0), model.centroid)
+    nudge[:3, 3] += [0.0015, 0.0, 0.0]
+    est = make_pose_estimator(model, sb.perception_cfg().pose)
+    P = est.observed(v.depth, v.K, v.mask(i))
+    steps = []
+    exp = pose._exp
+    pose._exp = lambda xi: steps.append(1) or exp(xi)
+    try:
+        T = est.icp(P, truth @ nudge, 60)
+        n = len(steps)
+        est.cfg.icp.converged = 0.0  # never settles: every iteration
+        T_full = est.icp(P, truth @ nudge, 60)
+    finally:
+        pose._exp = exp
+    assert n < 30 and len(steps) == n + 60, (n, len(steps))
+    re, te = pose_error(T, T_full, model.symmetry, model.centroid)
+    assert te < 1e-4 and np.rad2deg(re) < 0.2, (te, np.rad2deg(re))
+    re0, te0 = pose_error(truth @ nudge, truth, model.symmetry, model.centroid)
+    re, te = pose_error(T, truth, model.symmetry, model.centroid)
+    assert te < 0.8 * te0 and re < 0.5 * re0, (te, te0, np.rad2deg(re), np.rad2deg(re0))
