@@ -107,6 +107,47 @@ def test_the_batched_static_screen_agrees_with_single_queries(cell):
         np.testing.assert_allclose(sign * q[3:, k], ref[3:], atol=1e-12)
 
 
+def test_the_static_screen_checks_only_the_corridors_around_the_finger_boxes_and_misses_no_contact(cell):
+    """Each finger box lies inside its approach corridor, so the static view leaves it out; its verdicts are still
+    those of every piece (boxes, corridors, body, camera) against every grown static box, by coal pair by pair."""
+    import coal
+
+    w, rng = cell.world, np.random.default_rng(11)
+    w.set_scene(cell.static)
+    view = w.bodies[1].views["static"]
+    names = {o.name for o in view.geom.geometryObjects}
+    pieces = cell.planner.gripper.collision_pieces(cell.planning.grasp.pre_grasp)
+    assert {p.name for p in pieces} - names == {"pad_left", "pad_right", "finger_left", "finger_right"}  # the body stays:
+    #   its corridor is the sweep behind it
+    grow = 2 * w.static_clearance
+    boxes = [(coal.Box(*(float(e) + grow for e in b.extents)), b.T_world_box) for b in cell.static]
+    tf = lambda T: coal.Transform3s(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))  # noqa: E731
+
+    def touches(T, width):
+        for p in pieces:
+            for box, T_box in boxes:
+                res = coal.CollisionResult()
+                if coal.collide(p.geometry, tf(T @ p.pose(width)), box, tf(T_box), coal.CollisionRequest(), res):
+                    return True
+        return False
+
+    down = np.diag([1.0, -1.0, -1.0])
+    Ts, widths = [], []
+    for _ in range(300):  # TCPs in and around the bin, tilted up to 60 deg, three openings
+        R = axis_angle(rng.normal(size=3), rng.uniform(0, 1.0)) @ down
+        Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.35, -0.25, 0.0), (0.35, 0.25, 0.25))))
+        widths.append(rng.choice([0.02, 0.04, 0.085]))
+    got = w.gripper_batch(np.stack(Ts), np.array(widths), ("static",)) == 0
+    want = np.array([touches(T, width) for T, width in zip(Ts, widths)])
+    assert 50 < want.sum() < 250
+    np.testing.assert_array_equal(got, want)
+    single = []
+    for T, width in zip(Ts, widths):
+        w.set_opening(width)
+        single.append(w.gripper_collides(T, ["static"]))
+    np.testing.assert_array_equal(single, want)
+
+
 def test_the_batched_voxel_screen_agrees_with_single_queries(cell):
     """Static and voxels in one call: each pose gets the first category it touches (0 static, 1 voxels, -1 none), as
     single queries say, through scene changes (a new octree) and openings in any order."""
