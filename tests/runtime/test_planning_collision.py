@@ -82,15 +82,21 @@ def test_the_arm_against_itself_is_static(cell):
     assert not w.robot_collides(q, ["targets", "voxels"])
 
 
-def test_the_batched_static_screen_agrees_with_single_queries(cell):
-    w, rng = cell.world, np.random.default_rng(5)
-    w.set_scene(cell.static)
+def tcps_around_the_bin(cell, rng, n: int = 300) -> tuple[list, list]:
+    """TCPs in and around the bin, tilted up to 60 deg, at three openings."""
     down = np.diag([1.0, -1.0, -1.0])
     Ts, widths = [], []
-    for _ in range(300):  # TCPs in and around the bin, tilted up to 60 deg, three openings
+    for _ in range(n):
         R = axis_angle(rng.normal(size=3), rng.uniform(0, 1.0)) @ down
         Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.35, -0.25, 0.0), (0.35, 0.25, 0.25))))
         widths.append(rng.choice([0.02, 0.04, 0.085]))
+    return Ts, widths
+
+
+def test_the_batched_static_screen_agrees_with_single_queries(cell):
+    w, rng = cell.world, np.random.default_rng(5)
+    w.set_scene(cell.static)
+    Ts, widths = tcps_around_the_bin(cell, rng)
     got = w.gripper_batch(np.stack(Ts), np.array(widths), ("static",)) == 0
     want = []
     for T, width in zip(Ts, widths):
@@ -131,12 +137,7 @@ def test_the_static_screen_checks_only_the_corridors_around_the_finger_boxes_and
                     return True
         return False
 
-    down = np.diag([1.0, -1.0, -1.0])
-    Ts, widths = [], []
-    for _ in range(300):  # TCPs in and around the bin, tilted up to 60 deg, three openings
-        R = axis_angle(rng.normal(size=3), rng.uniform(0, 1.0)) @ down
-        Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.35, -0.25, 0.0), (0.35, 0.25, 0.25))))
-        widths.append(rng.choice([0.02, 0.04, 0.085]))
+    Ts, widths = tcps_around_the_bin(cell, rng)
     got = w.gripper_batch(np.stack(Ts), np.array(widths), ("static",)) == 0
     want = np.array([touches(T, width) for T, width in zip(Ts, widths)])
     assert 50 < want.sum() < 250
