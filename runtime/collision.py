@@ -30,7 +30,7 @@ import pinocchio as pin
 
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, axis_angle, transform
+from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
 from pickalo.runtime.gripper import Gripper, coal_mesh
 from pickalo.runtime.kinematics import Kinematics
 from pickalo.runtime.scene import StaticBox
@@ -485,8 +485,7 @@ def _inside(a: Any, b: Any) -> bool:
     if not (isinstance(a.geometry, coal.Box) and isinstance(b.geometry, coal.Box)):
         return False
     corners = np.stack(np.meshgrid(*[(-h, h) for h in a.geometry.halfSide], indexing="ij"), -1).reshape(-1, 3)
-    T = np.linalg.inv(b.pose(0.0)) @ a.pose(0.0)
-    local = corners @ T[:3, :3].T + T[:3, 3]
+    local = apply(inverse(b.pose(0.0)) @ a.pose(0.0), corners)
     return bool((np.abs(local) <= np.asarray(b.geometry.halfSide) + 1e-9).all())
 
 

@@ -100,18 +100,21 @@ def voxel_subsample(points: F64, size: float, normals: F64 | None = None) -> NDA
     return np.sort(first)
 
 
-def _exp(xi: F64) -> F64:
-    """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v] (Rodrigues; scipy's
-    Rotation costs ~50 us a call of fixed overhead, and the ICP calls this every iteration)."""
-    w = xi[:, :3]
-    th = np.sqrt(np.einsum("hi,hi->h", w, w))
-    small = th < 1e-12
-    k = w / np.where(small, 1.0, th)[:, None]
-    K = np.zeros((len(xi), 3, 3))
+def _rodrigues(k: F64, angle: F64) -> F64:
+    """(N, 3, 3) rotations about unit axes k (N, 3) by angles (N,)."""
+    K = np.zeros((len(k), 3, 3))
     K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
     K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    return np.eye(3) + np.sin(angle)[:, None, None] * K + (1.0 - np.cos(angle))[:, None, None] * (K @ K)
+
+
+def _exp(xi: F64) -> F64:
+    """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v] (scipy's Rotation costs
+    ~50 us a call of fixed overhead, and the ICP calls this every iteration)."""
+    w = xi[:, :3]
+    th = np.sqrt(np.einsum("hi,hi->h", w, w))
     T = np.zeros((len(xi), 4, 4))
-    T[:, :3, :3] = np.eye(3) + np.sin(th)[:, None, None] * K + (1.0 - np.cos(th))[:, None, None] * (K @ K)
+    T[:, :3, :3] = _rodrigues(w / np.where(th < 1e-12, 1.0, th)[:, None], th)
     T[:, :3, 3] = xi[:, 3:]
     T[:, 3, 3] = 1.0
     return T
@@ -139,11 +142,7 @@ def _rot_to_x(n: F64) -> F64:
     s = np.linalg.norm(axis, axis=1)
     c = n[:, 0]
     k = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], np.array([0.0, 0.0, 1.0]))
-    K = np.zeros((len(n), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    ang = np.arctan2(s, c)
-    return np.eye(3) + np.sin(ang)[:, None, None] * K + (1 - np.cos(ang))[:, None, None] * (K @ K)
+    return _rodrigues(k, np.arctan2(s, c))
 
 
 def _cross(a: F64, b: F64) -> F64:
