@@ -244,6 +244,12 @@ class GeometricPoseEstimator:
             self.coarse_min_score = float(cfg.coarse_min_score)
         except (TypeError, ValueError) as e:
             raise ConfigError(f"perception.pose.coarse_min_score={cfg.coarse_min_score!r}: a score (-inf: every mask's final ICP)") from e
+        try:
+            self.converged = float(cfg.icp.converged)  # m
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"perception.pose.icp.converged={cfg.icp.converged!r}: a distance in m (0: every iteration)") from e
+        if not self.converged >= 0:
+            raise ConfigError(f"perception.pose.icp.converged must be a distance >= 0 m (0: every iteration), got {self.converged}")
 
     # -- the observed cloud ------------------------------------------------------------
     def observed(self, depth: NDArray[np.float32], K: F64, mask: Mask) -> F64:
@@ -355,7 +361,7 @@ class GeometricPoseEstimator:
         side of the model the camera sees, the `trim` nearest kept. Each step solves the
         Gauss-Newton normal equations of the rows J = [x x n, n] with Marquardt damping, so
         directions the view leaves unconstrained (sliding on a face) take small steps. It stops once
-        a step moves no model point farther than `converged` (step_size).
+        a step moves no model point farther than `icp.converged` (step_size).
         """
         c = self.cfg.icp
         single = np.ndim(T_cam_obj) == 2
@@ -384,7 +390,7 @@ class GeometricPoseEstimator:
             A[:, diag, diag] += 1e-12
             xi = np.linalg.solve(A, -b[..., None])[..., 0]
             T_oc = _exp(xi) @ T_oc
-            if self.step_size(xi).max() < c.converged:
+            if self.step_size(xi).max() < self.converged:
                 break
         T = inverse(T_oc)
         return T[0] if single else T

@@ -181,6 +181,8 @@ def build(cfg: Any) -> Run:
     model = PartModel.from_bundle(bundle)
     scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
     threshold = detection_threshold(cfg.perceive.score_threshold)  # and this one
+    p = cfg.perception
+    estimator = None if cfg.poses == "oracle" else make_pose_estimator(model, p.pose, int(cfg.planning.seed))  # and its
     sim = SimCell(cfg, bundle, seed=cfg.seed, parts=cfg.parts)
     try:
         camera, robot, gripper = sim.camera, sim.robot, sim.gripper
@@ -189,13 +191,10 @@ def build(cfg: Any) -> Run:
             segmenter = OracleSegmenter(lambda: sim.truth().mask, int(cfg.oracle_min_pixels))
         else:
             segmenter = MaskRCNNSegmenter.from_bundle(bundle, threshold, cfg.device)
-        p = cfg.perception
         static, T_world_bin, _ = cell_geometry(cfg.cell)
-        seed = int(cfg.planning.seed)
         perception = Perception(
             make_depth_estimator(p.depth), segmenter,
-            OraclePoseEstimator(sim.truth, float(cfg.oracle_min_overlap)) if cfg.poses == "oracle"
-            else make_pose_estimator(model, p.pose, seed), PoseBuffer(model, p.buffer),
+            OraclePoseEstimator(sim.truth, float(cfg.oracle_min_overlap)) if estimator is None else estimator, PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
         planner = make_planner(cfg, bundle)

@@ -149,6 +149,12 @@ def test_a_prior_min_score_that_is_no_number_is_refused():
         make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.prior_min_score=often").pose)
 
 
+@pytest.mark.parametrize("value", ["soon", -1e-5])
+def test_an_icp_convergence_that_is_no_distance_is_refused_when_the_estimator_is_built(value):
+    with pytest.raises(ConfigError, match="icp.converged"):
+        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg(f"perception.pose.icp.converged={value}").pose)
+
+
 def test_a_coarse_min_score_that_is_no_number_is_refused_when_the_estimator_is_built():
     with pytest.raises(ConfigError, match="coarse_min_score"):
         make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.coarse_min_score=low").pose)
@@ -238,7 +244,7 @@ def test_the_icp_of_a_symmetric_part_settles_before_its_iteration_cap():
     try:
         T = est.icp(P, truth @ nudge, 60)
         n = len(steps)
-        est.cfg.icp.converged = 0.0  # never settles: every iteration
+        est.converged = 0.0  # never settles: every iteration
         T_full = est.icp(P, truth @ nudge, 60)
     finally:
         pose._exp = exp

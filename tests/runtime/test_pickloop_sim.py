@@ -191,6 +191,20 @@ def test_save_scenes_is_one_of_three_and_needs_a_run_directory(bundle_b, cache, 
         build(compose("run", [f"bundle={bundle_b.root}", "segmenter=oracle", "save_scenes=early_exits"]))
 
 
+def test_a_bad_pose_recipe_is_refused_before_the_cell_is_built(bundle_b, cache, tmp_path, monkeypatch):
+    """The pose estimator's recipe checks come before the simulated cell's build (~40-120 s); nothing is written."""
+    import pickalo.runtime.sim.cell as sim_cell
+
+    def no_cell(*a, **k):
+        raise AssertionError("the cell was built before the recipe was checked")
+
+    monkeypatch.setattr(sim_cell, "SimCell", no_cell)
+    for bad in ("perception.pose.icp.converged=-1", "perception.pose.icp.converged=soon", "perception.pose.prior_min_score=often"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0].removeprefix("perception.pose.")):
+            build(recipe(bundle_b, cache, tmp_path / "run", "poses=estimator", bad))
+    assert not (tmp_path / "run").exists()
+
+
 def test_an_empty_grasp_is_caught_by_the_position_check(bundle_b, cache, tmp_path):
     taken = {}
 
