@@ -75,6 +75,10 @@ perceive:                # per view, in the masked-time worker
                          #   Part B's session-23 detector, 10 views of s23_aa30 re-rendered: of the parts >= 80 % visible
                          #   a mask (IoU >= 0.5) found 54 % at 0.5 (65 masks a view), 59 % at 0.4, 63 % at 0.3 (82), 66 % at 0.2;
                          #   today's (dense synthetic heaps), 27 views: 59 % at 0.5 (74), 63 %, 66 % (93), 69 %
+  proposals: 1000        # region proposals the Mask R-CNN keeps per view (null: the bundle's detector/config.json, 500 before
+                         #   NMS per level, 300 after). A full heap shows ~150 parts: part B, 12 views of s25_rep30
+                         #   re-rendered, parts >= 80 % visible found 60 % at 300, 64 % at 1000 (73 -> 91 masks a view,
+                         #   segmenting 0.6 -> 0.96 s of CPU)
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop

@@ -105,11 +105,15 @@ class MaskRCNNSegmenter:
 
     @classmethod
     def from_files(cls, weights: Path, config: dict[str, Any], score_threshold: float | None = None,
-                   device: str | None = None) -> MaskRCNNSegmenter:
+                   device: str | None = None, proposals: int | None = None) -> MaskRCNNSegmenter:
+        """`proposals`: the region proposals kept per view (before the RPN's NMS on each level and after it; None: the
+        config's rpn_*_top_n_test). They change no weight: a full heap's ~150 parts need more than training's views."""
         import torch
         from safetensors.torch import load_file
 
         device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        if proposals is not None:
+            config = {**config, "rpn_pre_nms_top_n_test": int(proposals), "rpn_post_nms_top_n_test": int(proposals)}
         model = build_maskrcnn(config)
         state = load_file(str(weights))
         try:
@@ -124,8 +128,9 @@ class MaskRCNNSegmenter:
         return cls(model, config, thr, device)
 
     @classmethod
-    def from_bundle(cls, bundle, score_threshold: float | None = None, device: str | None = None) -> MaskRCNNSegmenter:
-        return cls.from_files(bundle.path(WEIGHTS), bundle.json(CONFIG), score_threshold, device)
+    def from_bundle(cls, bundle, score_threshold: float | None = None, device: str | None = None,
+                    proposals: int | None = None) -> MaskRCNNSegmenter:
+        return cls.from_files(bundle.path(WEIGHTS), bundle.json(CONFIG), score_threshold, device, proposals)
 
     def segment(self, rgb: np.ndarray) -> Instances:
         import torch

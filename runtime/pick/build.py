@@ -135,6 +135,15 @@ def detection_threshold(value: Any) -> float | None:
     return t
 
 
+def proposal_count(value: Any) -> int | None:
+    """The run recipe's perceive.proposals, checked: a whole number >= 1, or None for the bundle detector's own."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"perceive.proposals={value!r}: a whole number of region proposals >= 1, or null (the bundle's)")
+    return value
+
+
 SAVE_SCENES = ("none", "early_exits", "all")
 
 
@@ -180,7 +189,8 @@ def build(cfg: Any) -> Run:
 
     model = PartModel.from_bundle(bundle)
     scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
-    threshold = detection_threshold(cfg.perceive.score_threshold)  # and this one
+    threshold = detection_threshold(cfg.perceive.score_threshold)  # and these
+    proposals = proposal_count(cfg.perceive.proposals)
     p = cfg.perception
     estimator = None if cfg.poses == "oracle" else make_pose_estimator(model, p.pose, int(cfg.planning.seed))  # and its
     sim = SimCell(cfg, bundle, seed=cfg.seed, parts=cfg.parts)
@@ -190,7 +200,7 @@ def build(cfg: Any) -> Run:
             # The truth of the last capture: the loop never captures while a job on another frame is in flight.
             segmenter = OracleSegmenter(lambda: sim.truth().mask, int(cfg.oracle_min_pixels))
         else:
-            segmenter = MaskRCNNSegmenter.from_bundle(bundle, threshold, cfg.device)
+            segmenter = MaskRCNNSegmenter.from_bundle(bundle, threshold, cfg.device, proposals)
         static, T_world_bin, _ = cell_geometry(cfg.cell)
         perception = Perception(
             make_depth_estimator(p.depth), segmenter,

@@ -10,7 +10,7 @@ from safetensors.torch import save_file
 from pickalo.runtime.bundle import load_bundle
 from pickalo.runtime.config import compose, to_plain
 from pickalo.runtime.errors import BundleError, ConfigError, InputError
-from pickalo.runtime.pick.build import detection_threshold
+from pickalo.runtime.pick.build import detection_threshold, proposal_count
 from pickalo.runtime.files import write_json
 from pickalo.runtime.segmenter import MaskRCNNSegmenter, Segmenter, build_maskrcnn
 from pickalo.tooling.bundle import write_bundle
@@ -86,3 +86,21 @@ def test_the_run_recipe_sets_the_detection_threshold(tmp_path, sample_parts):
     for bad in (0.0, 1.5, "high"):
         with pytest.raises(ConfigError, match="score_threshold"):
             detection_threshold(bad)
+
+
+def test_the_run_recipe_sets_the_region_proposals(tmp_path, sample_parts):
+    """perceive.proposals caps the region proposals a view gets (so its detections: one class, at most one a
+    proposal); null keeps the bundle config's. A count that is not a whole number >= 1 is refused."""
+    cfg = detector_config(score_floor=0.0, score_threshold=0.0)
+    torch.manual_seed(3)
+    model = build_maskrcnn(cfg).eval()
+    with torch.no_grad():  # every proposal becomes a detection
+        model.roi_heads.box_predictor.cls_score.bias.copy_(torch.tensor([-8.0, 8.0]))
+    bundle = make_bundle(tmp_path, model, cfg, sample_parts["part_a"])
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    default = MaskRCNNSegmenter.from_bundle(bundle, None, "cpu", proposal_count(None)).segment(rgb)
+    few = MaskRCNNSegmenter.from_bundle(bundle, None, "cpu", proposal_count(4)).segment(rgb)
+    assert 0 < len(few) <= 4 < len(default)
+    for bad in (0, -3, 2.5, "many", True):
+        with pytest.raises(ConfigError, match="proposals"):
+            proposal_count(bad)
