@@ -113,6 +113,22 @@ def _transform(T: F64, points: F64) -> F64:
     return np.einsum("ij,nj->ni", T[:3, :3], points) + T[:3, 3]
 
 
+def cell_keys(cells: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """One int per (N, 3) cell, in the cells' lexicographic order, with the grid's corner and span (to turn it back)."""
+    lo = cells.min(axis=0)
+    span = cells.max(axis=0) - lo + 1
+    return np.ravel_multi_index((cells - lo).T, span), lo, span
+
+
+def unique_cells(cells: NDArray[np.int64]) -> NDArray[np.int64]:
+    """np.unique(cells, axis=0) as a 1-D unique of one key a cell: ~10x faster (the axis form sorts rows as bytes)."""
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+    if not len(cells):
+        return cells
+    keys, lo, span = cell_keys(cells)
+    return np.stack(np.unravel_index(np.unique(keys), span), axis=1) + lo
+
+
 def fill_within(depth: NDArray[np.float32], region: NDArray[np.bool_], radius: int) -> NDArray[np.float32]:
     """`depth` with its holes (0) inside `region` filled from the region's nearest-to-camera depth within `radius`
     px (a min filter). A shiny part the segmenter sees may return depth on a tenth of its pixels; without the
@@ -259,14 +275,11 @@ class SceneBuilder:
         cells = np.floor(rest / res).astype(np.int64)
         if not len(cells):
             return np.zeros((0, 3))
-        lo = cells.min(axis=0)
-        span = cells.max(axis=0) - lo + 1
-        flat = np.ravel_multi_index((cells - lo).T, span)  # one int per voxel: a fast 1-D unique
-        _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        _, inv, counts = np.unique(cell_keys(cells)[0], return_inverse=True, return_counts=True)
         means = np.stack([np.bincount(inv, rest[:, i]) for i in range(3)], axis=1) / counts[:, None]
         # a voxel's points averaged: the surface within the depth noise / sqrt(n), not the voxel's whole extent
         solid = np.floor(means[counts >= self.cfg.min_points_per_voxel] / cube).astype(np.int64)
-        return (np.unique(solid, axis=0) + 0.5) * cube
+        return (unique_cells(solid) + 0.5) * cube
 
     def assemble(self, measured: F64, T_world_cam: F64, targets: Sequence[Target], static: Sequence[StaticBox],
                  occupied: F64 | None = None) -> Scene:
@@ -276,12 +289,12 @@ class SceneBuilder:
         solid = np.floor(np.asarray(measured, dtype=np.float64).reshape(-1, 3) / cube).astype(np.int64)
         if occupied is not None and len(occupied):
             solid = np.vstack([solid, np.floor(np.asarray(occupied) / cube).astype(np.int64)])
-        centres = (np.unique(solid, axis=0) + 0.5) * cube
+        centres = (unique_cells(solid) + 0.5) * cube
         if float(self.cfg.behind) > 0 and len(centres):
             ray = centres - T_world_cam[:3, 3]
             ray /= np.linalg.norm(ray, axis=1, keepdims=True)
             steps = cube * np.arange(1, int(np.ceil(float(self.cfg.behind) / cube - 1e-9)) + 1)
             deeper = centres[:, None, :] + ray[:, None, :] * steps[None, :, None]
-            centres = (np.unique(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / cube).astype(np.int64), axis=0) + 0.5) * cube
+            centres = (unique_cells(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / cube).astype(np.int64)) + 0.5) * cube
         octree = coal.makeOctree(centres, cube) if len(centres) else None
         return Scene(list(targets), list(static), centres, cube, octree)

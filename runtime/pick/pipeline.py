@@ -36,7 +36,7 @@ from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
 from pickalo.runtime.pose import PoseEstimator, backproject
 from pickalo.runtime.render import footprint, image_pixels
-from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
+from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, unique_cells
 from pickalo.runtime.segmenter import Segmenter
 from pickalo.runtime.symmetric import centre
 from pickalo.runtime.viewpoints import Viewpoint
@@ -111,7 +111,7 @@ class Perception:
         """Points the cell found occupied at cell time t (a stopped approach): in the scene for scene.stop_memory_s,
         kept as the centres of the scene's cubes they fill (thousands, not the ~10^5 sampled points, for every later view)."""
         res = float(self.builder.cfg.cube)
-        cells = np.unique(np.floor(np.asarray(points, dtype=np.float64).reshape(-1, 3) / res).astype(np.int64), axis=0)
+        cells = unique_cells(np.floor(np.asarray(points, dtype=np.float64).reshape(-1, 3) / res).astype(np.int64))
         self.stopped.append(((cells + 0.5) * res, float(t)))
 
     def depth_of(self, frame: Frame) -> np.ndarray:

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.geometry import apply, transform
 from pickalo.runtime.render import SceneCaster, image_pixels, pixel_rays
-from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target
+from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, unique_cells
 
 
 @pytest.fixture(scope="module")
@@ -216,3 +216,16 @@ def test_a_saved_scene_loads_as_it_was(tmp_path):
     assert all(np.array_equal(a.T_world_obj, b.T_world_obj) for a, b in zip(scene.targets, targets))
     assert np.array_equal(scene.voxels, voxels) and scene.voxel_size == 0.005 and scene.octree is not None
     assert np.array_equal(extra["q_start"], np.arange(6.0)) and scene.static == static
+
+
+def test_unique_cells_equals_numpys_row_unique():
+    """The voxel grid's unique cells (one int key a cell) are np.unique(axis=0)'s rows, in its order: negative
+    cells, repeats, one cell and none included."""
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 7, 5000):
+        cells = rng.integers(-400, 400, (n, 3))
+        cells = np.concatenate([cells, cells[: n // 2]])
+        got = unique_cells(cells)
+        want = np.unique(cells, axis=0) if len(cells) else cells
+        assert got.dtype == np.int64 and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
