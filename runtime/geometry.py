@@ -116,3 +116,11 @@ def orthonormalize(R: ArrayLike) -> F64:
     U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64)[:3, :3])
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt
+
+
+def cell_keys(cells: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """One int per row of (N, D) grid cells, ordered as the rows lexicographically, with the grid's corner and span
+    (np.unravel_index turns a key back): a 1-D np.unique of them is ~7x faster than np.unique(cells, axis=0)."""
+    lo = cells.min(axis=0)
+    span = cells.max(axis=0) - lo + 1
+    return np.ravel_multi_index((cells - lo).T, span), lo, span

@@ -45,7 +45,7 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, inverse, rotation_about
+from pickalo.runtime.geometry import F64, cell_keys, inverse, rotation_about
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.symmetric import centre, rotation_distance
@@ -96,7 +96,9 @@ def voxel_subsample(points: F64, size: float, normals: F64 | None = None) -> NDA
     key = np.floor(points / size).astype(np.int64)
     if normals is not None:
         key = np.c_[key, (normals > 0) @ np.array([1, 2, 4])]
-    _, first = np.unique(key, axis=0, return_index=True)
+    if not len(key):
+        return np.zeros(0, dtype=np.int64)
+    _, first = np.unique(cell_keys(key)[0], return_index=True)
     return np.sort(first)
 
 

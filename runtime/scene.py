@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError
-from pickalo.runtime.geometry import F64, apply, inverse
+from pickalo.runtime.geometry import F64, apply, cell_keys, inverse
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import image_pixels, pixel_rays
 
@@ -111,13 +111,6 @@ def _transform(T: F64, points: F64) -> F64:
     """geometry.apply for large clouds: einsum runs single-threaded, where a BLAS matmul of an
     (N, 3) array spins all cores (measured 30x slower on a busy 2-core machine)."""
     return np.einsum("ij,nj->ni", T[:3, :3], points) + T[:3, 3]
-
-
-def cell_keys(cells: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """One int per (N, 3) cell, in the cells' lexicographic order, with the grid's corner and span (to turn it back)."""
-    lo = cells.min(axis=0)
-    span = cells.max(axis=0) - lo + 1
-    return np.ravel_multi_index((cells - lo).T, span), lo, span
 
 
 def unique_cells(cells: NDArray[np.int64]) -> NDArray[np.int64]:
