@@ -12,7 +12,8 @@ paper (Grasp Ranking Strategy):
     S_height = (h - h_min) / (h_max - h_min)  h: the part centroid's height, over the validated poses
 
 Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
-the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones). Stage 1 (static pose
+the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones; the grasps of
+targets less confident than `doubtful_below` after every other one too). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
 corridor against the static cell; screened in batches, as are the voxels), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
@@ -248,6 +249,7 @@ class GraspPlanner:
             self.chunk = int(c["ranking"]["chunk"])
             self.chunk_max = int(c["ranking"]["chunk_max"])
             shallow_last = c["ranking"]["shallow_last"]
+            self.doubtful = float(c["ranking"]["doubtful_below"])
             self.pre_grasp = float(c["grasp"]["pre_grasp"])
             self.clearance = float(c["grasp"]["clearance"])
             self.lift = float(c["grasp"]["lift"])
@@ -265,6 +267,8 @@ class GraspPlanner:
             raise ConfigError(f"ranking needs 0 < chunk <= chunk_max, got {self.chunk}, {self.chunk_max}")
         if not 0 < self.top_fraction <= 1:
             raise ConfigError(f"ranking.top_fraction must be in (0, 1], got {self.top_fraction}")
+        if not 0 <= self.doubtful <= 1:
+            raise ConfigError(f"ranking.doubtful_below is a pose-buffer confidence in [0, 1] (0: none), got {self.doubtful}")
         if not isinstance(shallow_last, bool):
             raise ConfigError(f"ranking.shallow_last must be true or false, got {shallow_last!r}")
         if not self.relaxed <= ALL:
@@ -323,7 +327,7 @@ class GraspPlanner:
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
         scores = self.rank(targets)
-        chunks = self.order(scores)
+        chunks = self.order(scores, targets.confidence)
         stats.candidates = scores.size
         stats.cut = min(scores.size, int(math.ceil(self.top_fraction * scores.size - 1e-9)))
         stats.t_rank = time.perf_counter() - t0
@@ -386,7 +390,7 @@ class GraspPlanner:
     def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
         """Which collision categories block an even sample of the `tried` best candidates (after the planning time
         is taken: it is not in planning_ms, only in the job's compute)."""
-        best = np.concatenate(list(self.order(scores)))[stats.skipped: stats.skipped + stats.tried]
+        best = np.concatenate(list(self.order(scores, targets.confidence)))[stats.skipped: stats.skipped + stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)
@@ -398,11 +402,15 @@ class GraspPlanner:
             stats.blockers["sampled"] += 1
         self.world.allow(None)
 
-    def order(self, scores: F64) -> Iterator[np.ndarray]:
-        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time (with
-        shallow_last, the cut's shallow grasps after every other one of it)."""
-        late = None if self.late is None else np.broadcast_to(self.late, scores.shape)
-        return ranked_chunks(scores, self.top_fraction, self.chunk, late, self.chunk_max)
+    def order(self, scores: F64, confidence: F64) -> Iterator[np.ndarray]:
+        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time: with shallow_last the
+        cut's shallow grasps, and the grasps of the targets whose `confidence` (P,) is below doubtful_below, after
+        every other one of it."""
+        late = (np.asarray(confidence, dtype=np.float64) < self.doubtful)[:, None]
+        if self.late is not None:
+            late = late | self.late[None, :]
+        return ranked_chunks(scores, self.top_fraction, self.chunk, np.broadcast_to(late, scores.shape) if late.any() else None,
+                             self.chunk_max)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
         return targets.poses[p] @ self.candidates.T_obj_tcp[m]

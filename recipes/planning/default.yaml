@@ -31,6 +31,11 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
   shallow_last: true       # the cut's shallow grasps (a more negative grasps.depth_offset: part B's 3 mm of pad across its flange
                            #   rim) are tried only after every deeper one in it fails: a fallback, not a rival (within
                            #   max_stage2 and the timeout, which may end the plan first)
+  doubtful_below: 0.2      # the grasps of targets whose pose-buffer confidence is below this (0: none) are tried only after
+                           #   every other one of the cut fails, as the shallow ones: a fallback. Part B, four 30-minute runs
+                           #   (s23_aa30 .. s25_rep30): 8 of 77 attempts below 0.2 failed (10 %, 5 of them poses flipped end
+                           #   for end), 39 of 1785 above it (2.2 %); of the targets in s25_rep30's scenes under 0.2, 12 %
+                           #   were > 5 mm or > 10 deg off, 1-3 % above it
 
 grasp:
   pre_grasp: 0.05          # m, pre-grasp pose: back along the approach axis from the grasp (and the approach corridor checked

@@ -230,3 +230,36 @@ def test_a_negative_via_rise_is_refused():
     planning, _, _ = recipes()
     with pytest.raises(ConfigError, match="via_rise is a height"):
         MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"via_rise": -0.1}))
+
+
+@pytest.mark.parametrize("doubtful_below", [0.0, 0.2])
+def test_doubtful_targets_are_a_fallback_when_the_recipe_says_so(doubtful_below):
+    """Two upright parts, the higher one (ranked first on height) known with confidence 0.1: with doubtful_below 0.2
+    the confident one is planned, the doubtful one only once voxels around the confident one block it; with 0, the
+    doubtful one wins outright."""
+    from planning_cell import LENGTH
+
+    planning, _, _ = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "doubtful_below": doubtful_below}})
+    cell = make_cell(planning)
+    top = LENGTH / 2
+    poses = np.stack([cell.T_world_bin @ transform(t=(-0.08, 0.0, top + 0.03)), cell.T_world_bin @ transform(t=(0.08, 0.0, top))])
+    plan, _ = cell.planner.plan(make_scene(poses, confidence=[0.1, 0.5], static=cell.static), cell.home)
+    assert plan is not None and plan.target == (1 if doubtful_below else 0)
+    # a ring of voxels around the confident part, from the floor to above its top: no finger reaches it
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    ring = np.stack([0.08 + 0.03 * np.cos(a), 0.03 * np.sin(a)], axis=1)
+    pts = np.concatenate([np.c_[ring, np.full(len(a), z)] for z in np.arange(0.005, 2 * top + 0.01, 0.004)])
+    pts = pts @ cell.T_world_bin[:3, :3].T + cell.T_world_bin[:3, 3]
+    plan, stats = cell.planner.plan(make_scene(poses, confidence=[0.1, 0.5], static=cell.static, voxel_points=pts,
+                                               voxel_size=0.004), cell.home)
+    assert plan is not None and plan.target == 0, stats.failures
+
+
+def test_a_doubtful_threshold_outside_the_confidence_range_is_refused():
+    from pickalo.runtime.errors import ConfigError
+
+    planning, _, _ = recipes()
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ConfigError, match="doubtful_below"):
+            make_cell(OmegaConf.merge(planning, {"ranking": {"doubtful_below": bad}}))
