@@ -71,6 +71,11 @@ perceive:                # per view, in the masked-time worker
                          #   Also for a frame the robot stands still for: 20 there gave its plan ~1.8 s sooner but
                          #   early exits in 22-45 % of such frames (1-3 % with 60), as much time lost again
                          #   (part B, 30 min, Mask R-CNN: 17 of 27 early exits)
+  wall_margin: 0.02      # m: masks whose median point lies this near a bin wall go to the pose estimator after the others
+                         #   (highest first among each). Part B, s25_rep30: 16 % of the targets lay within 2 cm of a wall,
+                         #   4.6 % of the attempts' (each of those 18 scenes still had a pick with every such target made
+                         #   voxels), and in its early exits 30 of the 271 parts graspable in the truth had a mask beyond
+                         #   the 60 highest, most of them flat on the floor
   score_threshold: null  # the Mask R-CNN's detections kept from this score (null: the bundle's detector/config.json, 0.5).
                          #   Part B's session-23 detector, 10 views of s23_aa30 re-rendered: of the parts >= 80 % visible
                          #   a mask (IoU >= 0.5) found 54 % at 0.5 (65 masks a view), 59 % at 0.4, 63 % at 0.3 (82), 66 % at 0.2;

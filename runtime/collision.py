@@ -91,6 +91,11 @@ def cell_geometry(cell: Any) -> tuple[list[StaticBox], F64, float]:
     return boxes, T_world_bin, top + H
 
 
+def bin_walls(static: Sequence[StaticBox]) -> list[StaticBox]:
+    """The bin's four walls among cell_geometry's boxes."""
+    return [b for b in static if b.name.startswith("bin_wall")]
+
+
 def octree(points: np.ndarray, resolution: float) -> coal.OcTree:
     """A coal OcTree of occupied voxels from (N, 3) world points."""
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))

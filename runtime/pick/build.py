@@ -206,7 +206,8 @@ def build(cfg: Any) -> Run:
             make_depth_estimator(p.depth), segmenter,
             OraclePoseEstimator(sim.truth, float(cfg.oracle_min_overlap)) if estimator is None else estimator, PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
-            SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances, busy_distance=cfg.disturb_radius))
+            SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances,
+                           wall_margin=cfg.perceive.wall_margin, busy_distance=cfg.disturb_radius))
         planner = make_planner(cfg, bundle)
         views = Viewpoints(planner.kin, planner.world, T_world_bin, cfg.planning.viewpoints, np.asarray(cfg.robot.home, dtype=np.float64))
     except BaseException:

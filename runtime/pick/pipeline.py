@@ -28,9 +28,10 @@ import numpy as np
 from pickalo.runtime import rejection
 from pickalo.runtime.buffer import PoseBuffer, ViewEvidence
 from pickalo.runtime.cell import Camera, Frame
+from pickalo.runtime.collision import bin_walls
 from pickalo.runtime.depth import DepthEstimator, DepthInput, StereoRig
 from pickalo.runtime.errors import ConfigError
-from pickalo.runtime.geometry import F64, inverse
+from pickalo.runtime.geometry import F64, apply, inverse
 from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
@@ -72,21 +73,33 @@ def stereo_rig(camera: Camera) -> StereoRig:
     return StereoRig(K_ir=K, baseline=float(camera.baseline), T_rgb_ir=np.eye(4), K_rgb=K, rgb_size=size)
 
 
-def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64, stride: int = 4) -> np.ndarray:
+def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64, stride: int = 4,
+                  walls: Sequence[StaticBox] = (), margin: float = 0.0) -> np.ndarray:
     """Instance order for the pose estimator: the highest in the bin first (the median world height of each mask's
     depth points, on every `stride`-th pixel). The top of the heap is what a gripper can reach; a detector's score
-    or a mask's size prefers large, flat-lying parts anywhere. Masks without depth come last."""
+    or a mask's size prefers large, flat-lying parts anywhere. Masks whose median point lies within `margin` of one of
+    the `walls` come after the others (a part against a wall is seldom graspable), highest first among them; masks
+    without depth come last."""
     if not len(masks):
         return np.zeros(0, dtype=int)
     u, v = image_pixels(depth.shape[1], depth.shape[0], stride).T
-    z = backproject(depth, K, v, u) @ T_world_cam[2, :3] + T_world_cam[2, 3]  # world height of every sampled pixel
+    P = backproject(depth, K, v, u) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]  # world point of every sampled pixel
     valid = depth[v, u] > 0
-    top = np.full(len(masks), -np.inf)
+    top, near = np.full(len(masks), -np.inf), np.zeros(len(masks), bool)
     for i, m in enumerate(masks):
         sel = m[v, u] & valid
         if sel.any():
-            top[i] = float(np.median(z[sel]))
-    return np.argsort(-top, kind="stable")
+            mid = np.median(P[sel], axis=0)
+            top[i] = float(mid[2])
+            near[i] = any(box_distance(b, mid) < margin for b in walls)
+    group = np.where(np.isfinite(top), near, 2)  # 0: the others, 1: against a wall, 2: no depth
+    return np.lexsort((-top, group))
+
+
+def box_distance(box: StaticBox, point: F64) -> float:
+    """m from a world point to a static box (0 inside it)."""
+    local = np.abs(apply(inverse(box.T_world_box), np.asarray(point, dtype=np.float64).reshape(1, 3))[0])
+    return float(np.linalg.norm(np.maximum(local - np.asarray(box.extents) / 2, 0.0)))
 
 
 class Perception:
@@ -94,14 +107,16 @@ class Perception:
 
     def __init__(self, depth: DepthEstimator, segmenter: Segmenter, poses: PoseEstimator, buffer: PoseBuffer,
                  builder: SceneBuilder, static: list[StaticBox], rig: StereoRig, centroid: F64, cfg: Any) -> None:
-        """`cfg`: perception's `rejection` section, the run recipe's `perceive.max_instances` and
+        """`cfg`: perception's `rejection` section, the run recipe's `perceive.max_instances` and `wall_margin`, and
         `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are not offered)."""
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
-        self.max_instances = int(cfg.max_instances)
+        self.max_instances, self.wall_margin, self.walls = int(cfg.max_instances), float(cfg.wall_margin), bin_walls(static)
         if self.max_instances < 1:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
+        if not self.wall_margin >= 0:
+            raise ConfigError(f"perceive.wall_margin is a distance (m) >= 0, got {self.wall_margin}")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
         self.stopped: list[tuple[F64, float]] = []  # (points, cell time): where approaches were stopped
         self.seen = np.zeros((0, 3))  # the last perceived view's own voxel centres (scene.carry: the next scene's too)
@@ -157,7 +172,8 @@ class Perception:
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
         K = self.rig.K_rgb
-        masks = [inst.masks[i] for i in highest_first(inst.masks, depth, K, T_world_cam)[:self.max_instances]]
+        order = highest_first(inst.masks, depth, K, T_world_cam, walls=self.walls, margin=self.wall_margin)
+        masks = [inst.masks[i] for i in order[:self.max_instances]]
         t, info["segment_s"] = tick(), tick() - t
         moved = [centre(self.buffer.tracks[tr].pose, self.centroid) for tr, _ in outcomes if tr in self.buffer.tracks]
         for track, reason in outcomes:  # first: a picked part's track (and its neighbours') is no prior

@@ -14,6 +14,7 @@ from pickalo.runtime.config import compose
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.segmenter import Instances
 from pickalo.runtime.geometry import axis_angle, transform
+from pickalo.runtime.scene import StaticBox
 from pickalo.runtime.sim.camera import Truth
 from pickalo.runtime.sim.oracle import OraclePoseEstimator, OracleSegmenter
 
@@ -113,9 +114,14 @@ def test_the_pose_estimator_gets_the_highest_instances_first():
         depth[:, cols] = d
     assert highest_first(masks, depth, K, T_world_cam).tolist() == [0, 2, 1, 3]
     assert highest_first(masks[:0], depth, K, T_world_cam).tolist() == []
+    # A wall whose face is 1 cm beyond the highest mask's median point (x = -0.16 m): that mask after the other two
+    # within a 2 cm margin, first within 5 mm; the mask without depth last either way.
+    wall = StaticBox("bin_wall_x-", (0.01, 2.0, 2.0), transform(t=(-0.175, 0.0, 0.5)))
+    assert highest_first(masks, depth, K, T_world_cam, walls=[wall], margin=0.02).tolist() == [2, 1, 0, 3]
+    assert highest_first(masks, depth, K, T_world_cam, walls=[wall], margin=0.005).tolist() == [0, 2, 1, 3]
 
 
-def small_perception(bundle_a, masks, estimator, max_instances=5):
+def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.0):
     """A Perception on an 80x60 camera 1 m over the floor (looking down), with a segmenter that finds `masks`."""
     from types import SimpleNamespace
 
@@ -136,7 +142,8 @@ def small_perception(bundle_a, masks, estimator, max_instances=5):
     model = PartModel.from_bundle(bundle_a)
     perception = Perception(make_depth_estimator(p.depth), Segmenter(), estimator, PoseBuffer(model, p.buffer),
                             SceneBuilder(model, p.scene), [], StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
-                            SimpleNamespace(rejection=p.rejection, max_instances=max_instances, busy_distance=0.02))
+                            SimpleNamespace(rejection=p.rejection, max_instances=max_instances, wall_margin=wall_margin,
+                                            busy_distance=0.02))
     T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
     T_world_cam[2, 3] = 1.0
     return perception, T_world_cam, p
@@ -169,6 +176,13 @@ def test_the_highest_parts_get_the_pose_estimates(bundle_a):
     _, info = perception.perceive(frame, T_world_cam)
     np.testing.assert_array_equal(seen[0], masks[[7, 6, 5, 4, 3]])
     assert info["estimated"] == 5
+
+
+def test_a_negative_wall_margin_is_refused(bundle_a):
+    from pickalo.runtime.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="wall_margin"):
+        small_perception(bundle_a, np.zeros((1, 60, 80), bool), FindsNothing(), wall_margin=-0.01)
 
 
 def test_where_an_approach_was_stopped_stays_occupied_for_stop_memory_s(bundle_a):
