@@ -3,7 +3,7 @@
 Early exits in a simulated run had, in the truth, a graspable part in the view's image that was no target
 (bench/early_exits.py). A run made with `save_scenes=all` keeps each view's truth (every part's pose, the camera).
 This puts the simulated cell's parts there again, renders the view as the run's camera did (its noise drawn anew),
-and runs the run's detector (its bundle, perceive.score_threshold) on it: of the parts at least VISIBLE of
+and runs the run's detector (its bundle, perceive.score_threshold and proposals) on it: of the parts at least VISIBLE of
 whose silhouette shows, on at least MIN_PX pixels, the fraction a mask covers with IoU >= IOU, at the run's
 threshold and at each lower one of THRESHOLDS, and the masks a view. Every STRIDE-th saved view and every early
 exit's. Without RUN it says so and measures nothing.
@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 from pickalo.cli.perceive import visible_fraction
 from pickalo.runtime.config import compose
 from pickalo.runtime.partmodel import PartModel
-from pickalo.runtime.pick.build import bundle_for, detection_threshold, make_planner
+from pickalo.runtime.pick.build import bundle_for, detection_threshold, make_planner, proposal_count
 from pickalo.runtime.pick.runlog import read_runlog
 from pickalo.runtime.scene import Scene
 from pickalo.runtime.segmenter import CONFIG, MaskRCNNSegmenter
@@ -45,7 +45,8 @@ def main(run: Path) -> None:
     own = detection_threshold(cfg.perceive.score_threshold)
     own = float(bundle.json(CONFIG)["score_threshold"]) if own is None else own
     ths = sorted({own, *(t for t in THRESHOLDS if t < own)}, reverse=True)
-    seg = MaskRCNNSegmenter.from_bundle(bundle, min(ths), "cpu")
+    proposals = proposal_count(cfg.perceive.proposals)
+    seg = MaskRCNNSegmenter.from_bundle(bundle, min(ths), "cpu", proposals)
     static = make_planner(cfg, bundle).world.static
     logged = [r for r in read_runlog(run) if r.get("scene")]
     views = [r for k, r in enumerate(logged) if k % STRIDE == 0 or r["kind"] == "early_exit"]
@@ -78,7 +79,8 @@ def main(run: Path) -> None:
                   + ", ".join(f"{len(m)} masks at {t}" for m, t in zip(kept, ths)), flush=True)
     finally:
         sim.close()
-    print(f"{run}: {len(views)} views, {parts} parts >= {VISIBLE:.0%} visible; found by a mask (IoU >= {IOU}):")
+    print(f"{run}: {len(views)} views, {parts} parts >= {VISIBLE:.0%} visible; found by a mask (IoU >= {IOU}), "
+          f"{proposals or 'the bundle config' + chr(39) + 's'} region proposals:")
     for i, t in enumerate(ths):
         print(f"  score >= {t}{' (the run)' if t == own else ''}: {hits[i] / max(parts, 1):.0%}, {masks[i] / len(views):.0f} masks a view")
 
