@@ -79,8 +79,9 @@ def main(run: Path) -> None:
                   + ", ".join(f"{len(m)} masks at {t}" for m, t in zip(kept, ths)), flush=True)
     finally:
         sim.close()
+    label = "the bundle config's" if proposals is None else proposals
     print(f"{run}: {len(views)} views, {parts} parts >= {VISIBLE:.0%} visible; found by a mask (IoU >= {IOU}), "
-          f"{proposals or 'the bundle config' + chr(39) + 's'} region proposals:")
+          f"{label} region proposals:")
     for i, t in enumerate(ths):
         print(f"  score >= {t}{' (the run)' if t == own else ''}: {hits[i] / max(parts, 1):.0%}, {masks[i] / len(views):.0f} masks a view")
 
