@@ -1,4 +1,5 @@
-"""Pose Rejection Filter: drop poses whose centre lies in front of the surface the camera saw.
+"""Pose Rejection Filter: drop poses whose centre lies in front of the surface the camera saw, or that put the part
+inside the static cell.
 
 With z_mean the mean valid depth inside the instance mask and (u_c, v_c) the centre of the
 mask's bounding box, t_BB = z_mean K^-1 [u_c, v_c, 1]^T is the observed surface's mean
@@ -11,18 +12,24 @@ correct pose (centroid behind the surface) and keep exactly the failures its tex
 ("the estimated pose ... closer to the camera than the observed depth map"). We implement the
 explained intent: reject if ||t_obj|| < ||t_BB|| - margin, the margin (recipe) absorbing depth
 noise and parts whose visible surface runs deeper than their centroid.
+
+Our addition: a pose that puts the part's points more than `static_depth` inside a bin wall, the floor, the table or
+the tray is no part. A mask on a patch of the bin's wall gives a pose fitted to it, seen alike from every view, so the
+pose buffer validates it; with 1000 region proposals a view, such phantoms were 6 of part B's first 7 empty grasps.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pickalo.runtime.geometry import F64
+from pickalo.runtime.geometry import F64, apply, inverse
 from pickalo.runtime.render import pixel_rays
+from pickalo.runtime.scene import StaticBox
 from pickalo.runtime.symmetric import centre
 
 
@@ -52,3 +59,19 @@ def check(T_cam_obj: F64, centroid: F64, mask: NDArray[np.bool_], depth: NDArray
         return Verdict(True, t_obj, float("nan") if t_bb is None else float(np.linalg.norm(t_bb)))
     n_bb = float(np.linalg.norm(t_bb))
     return Verdict(t_obj >= n_bb - cfg.margin, t_obj, n_bb)
+
+
+def penetration(T_world_obj: F64, points: F64, static: Sequence[StaticBox]) -> float:
+    """m: how deep the deepest of the part's `points` (object frame) lies inside a static box, the part at T_world_obj
+    (0: in none)."""
+    world, deepest = apply(T_world_obj, points), 0.0
+    for box in static:
+        local = np.abs(apply(inverse(box.T_world_box), world))
+        depth = np.min(np.asarray(box.extents) / 2 - local, axis=1)
+        deepest = max(deepest, float(depth.max(initial=0.0)))
+    return deepest
+
+
+def in_static(T_world_obj: F64, points: F64, static: Sequence[StaticBox], cfg: Any) -> bool:
+    """Whether the filter drops a pose for putting the part more than cfg.static_depth inside the static cell."""
+    return bool(cfg.enabled) and penetration(T_world_obj, points, static) > float(cfg.static_depth)

@@ -83,6 +83,9 @@ rejection:
                          #   behind its centroid), Mask R-CNN, 15 simulated minutes against the truth: it rejected 264 of 7523
                          #   correct estimates (3.5 %) and 32 of 449 wrong ones (7 %; most wrong ones are flips about the
                          #   centroid, which this test cannot see). At 5 / 10 / 15 mm: 147 / 45 / 13 correct, 20 / 7 / 1 wrong
+  static_depth: 0.004    # m; reject a pose that puts a vertex of the part deeper than this inside a bin wall, the floor, the
+                         #   table or the tray. Part B: phantoms fitted to the bin's walls reached 5.3-5.7 mm in; of 1571
+                         #   targets within 5 mm of a true part (s26_all30's scenes), 1 reached 3.4 mm, the rest < 0.7 mm
 buffer:
   enabled: true          # false: every estimate passes through (the paper's "No Memory")
   angle_deg: 15.0        # association: geodesic rotation distance (mod symmetry) below ...

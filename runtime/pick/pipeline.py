@@ -113,6 +113,9 @@ class Perception:
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
         self.max_instances, self.wall_margin, self.walls = int(cfg.max_instances), float(cfg.wall_margin), bin_walls(static)
+        self.model_points = np.asarray(builder.model.mesh.vertices, dtype=np.float64)  # the rejection's static test
+        if not float(cfg.rejection.static_depth) >= 0:
+            raise ConfigError(f"perception recipe rejection.static_depth is a distance (m) >= 0, got {cfg.rejection.static_depth}")
         if self.max_instances < 1:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
         if not self.wall_margin >= 0:
@@ -180,7 +183,8 @@ class Perception:
             self.buffer.invalidate(track, reason)
         T_cam_world = inverse(T_world_cam)
         est = self.poses.estimate(frame.rgb, depth, K, masks, [T_cam_world @ tr.pose for tr in self.buffer.confirmed()])
-        kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep]
+        kept = [e for e in est if rejection.check(e.T_cam_obj, self.centroid, masks[e.instance], depth, K, self.rejection).keep
+                and not rejection.in_static(T_world_cam @ e.T_cam_obj, self.model_points, self.static, self.rejection)]
         t, info["pose_s"] = tick(), tick() - t
         tracks = self.buffer.update([T_world_cam @ e.T_cam_obj for e in kept], [e.score for e in kept],
                                     ViewEvidence(depth, K, T_world_cam))

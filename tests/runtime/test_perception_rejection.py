@@ -7,7 +7,8 @@ import pytest
 import synthetic_bin as sb
 
 from pickalo.runtime.geometry import inverse, transform
-from pickalo.runtime.rejection import check, observed_centre
+from pickalo.runtime.rejection import check, in_static, observed_centre, penetration
+from pickalo.runtime.scene import StaticBox
 from pickalo.runtime.symmetric import centre
 
 
@@ -68,3 +69,21 @@ def test_disabled_filter_keeps_everything(bin_view):
     i = int(np.argmax(v.visib))
     T = transform(t=[0, 0, -0.1]) @ inverse(v.T_world_cam) @ scene.poses[i]
     assert check(T, model.centroid, v.mask(i), v.depth, v.K, cfg).keep
+
+
+def test_a_pose_that_puts_the_part_inside_the_static_cell_is_rejected():
+    """A part against a wall's inner face (x = 0.294 m), then 2 and 6 mm into it: its penetration is that depth, and
+    the filter drops it past rejection.static_depth (4 mm), only while the filter is enabled."""
+    from types import SimpleNamespace
+
+    model = sb.sample_model("part_c")
+    cfg = sb.perception_cfg().rejection
+    assert cfg.static_depth == 0.004
+    wall = StaticBox("bin_wall_x+", (0.012, 0.4, 0.2), transform(t=(0.3, 0.0, 0.1)))
+    V = np.asarray(model.mesh.vertices)
+    for inside, dropped in ((0.0, False), (0.002, False), (0.006, True)):
+        T = transform(t=(0.294 - V[:, 0].max() + inside, 0.0, 0.1))
+        assert penetration(T, V, [wall]) == pytest.approx(inside, abs=1e-9)
+        assert in_static(T, V, [wall], cfg) is dropped
+    assert not in_static(T, V, [wall], SimpleNamespace(enabled=False, static_depth=0.004))
+    assert penetration(transform(t=(0.0, 0.0, 0.1)), V, [wall]) == 0.0

@@ -13,7 +13,7 @@ from pickalo.cli.perceive import run
 from pickalo.runtime.config import compose
 from pickalo.runtime.errors import InputError
 from pickalo.runtime.segmenter import Instances
-from pickalo.runtime.geometry import axis_angle, transform
+from pickalo.runtime.geometry import axis_angle, inverse, transform
 from pickalo.runtime.scene import StaticBox
 from pickalo.runtime.sim.camera import Truth
 from pickalo.runtime.sim.oracle import OraclePoseEstimator, OracleSegmenter
@@ -121,7 +121,7 @@ def test_the_pose_estimator_gets_the_highest_instances_first():
     assert highest_first(masks, depth, K, T_world_cam, walls=[wall], margin=0.005).tolist() == [0, 2, 1, 3]
 
 
-def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.0):
+def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.0, static=()):
     """A Perception on an 80x60 camera 1 m over the floor (looking down), with a segmenter that finds `masks`."""
     from types import SimpleNamespace
 
@@ -141,7 +141,7 @@ def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.
     p = compose("run").perception
     model = PartModel.from_bundle(bundle_a)
     perception = Perception(make_depth_estimator(p.depth), Segmenter(), estimator, PoseBuffer(model, p.buffer),
-                            SceneBuilder(model, p.scene), [], StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
+                            SceneBuilder(model, p.scene), list(static), StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
                             SimpleNamespace(rejection=p.rejection, max_instances=max_instances, wall_margin=wall_margin,
                                             busy_distance=0.02))
     T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -176,6 +176,29 @@ def test_the_highest_parts_get_the_pose_estimates(bundle_a):
     _, info = perception.perceive(frame, T_world_cam)
     np.testing.assert_array_equal(seen[0], masks[[7, 6, 5, 4, 3]])
     assert info["estimated"] == 5
+
+
+def test_perception_drops_a_pose_inside_the_static_cell(bundle_a):
+    """Two estimates, one of them fitted 1 cm into a wall (a phantom): the rejection filter drops that one only."""
+    from pickalo.runtime.cell import Frame
+    from pickalo.runtime.pose import PoseEstimate
+
+    wall = StaticBox("bin_wall_x+", (0.02, 1.0, 1.0), transform(t=(0.3, 0.0, 0.2)))
+    V = np.asarray(bundle_a.mesh.vertices)
+    poses = [transform(t=(0.29 - V[:, 0].max() + 0.01, 0.0, 0.1)), transform(t=(0.0, 0.0, 0.1))]
+
+    class Two:
+        def estimate(self, rgb, depth, K, masks, priors=()):
+            return [PoseEstimate(inverse(T_world_cam) @ T, 0.9, i) for i, T in enumerate(poses)]
+
+    h, w = 60, 80
+    masks = np.zeros((2, h, w), bool)
+    masks[0, :, :40], masks[1, :, 40:] = True, True
+    perception, T_world_cam, _ = small_perception(bundle_a, masks, Two(), static=[wall])
+    frame = Frame(np.zeros((h, w, 3), np.uint8), np.zeros((h, w), np.float32), np.zeros((h, w), np.uint8),
+                  np.zeros((h, w), np.uint8), 0.0)
+    _, info = perception.perceive(frame, T_world_cam)
+    assert info["poses"] == 2 and info["rejected"] == 1
 
 
 def test_a_negative_wall_margin_is_refused(bundle_a):
