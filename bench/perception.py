@@ -98,7 +98,8 @@ def main() -> None:
                 print(f"  view {len(clock.wall['pose, full view'])}: {len(masks)} masks, {len(priors)} confirmed tracks, "
                       f"{sum(e.info['prior'] for e in est)} estimates refined from one, pose "
                       f"{clock.wall['pose, full view'][-1]:.2f} s wall {clock.cpu['pose, full view'][-1]:.2f} s cpu")
-                kept = [e for e in est if rejection.check(e.T_cam_obj, model.centroid, masks[e.instance], depth, K, pc.rejection).keep]
+                kept = [e for e in est if rejection.check(e.T_cam_obj, model.centroid, masks[e.instance], depth, K, pc.rejection).keep
+                        and not rejection.in_static(T_world_cam @ e.T_cam_obj, model.mesh.vertices, static, pc.rejection)]
                 tracks = clock("buffer update", buffer.update, [T_world_cam @ e.T_cam_obj for e in kept], [e.score for e in kept],
                                ViewEvidence(depth, K, T_world_cam))
                 scene = clock("scene build", builder.build, depth, K, T_world_cam, [Target(t.id, t.pose, t.confidence) for t in tracks], static)
