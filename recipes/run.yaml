@@ -71,19 +71,22 @@ perceive:                # per view, in the masked-time worker
                          #   Also for a frame the robot stands still for: 20 there gave its plan ~1.8 s sooner but
                          #   early exits in 22-45 % of such frames (1-3 % with 60), as much time lost again
                          #   (part B, 30 min, Mask R-CNN: 17 of 27 early exits)
-  wall_margin: 0.02      # m: masks whose median point lies this near a bin wall go to the pose estimator after the others
-                         #   (highest first among each). Part B, s25_rep30: 16 % of the targets lay within 2 cm of a wall,
-                         #   4.6 % of the attempts' (each of those 18 scenes still had a pick with every such target made
-                         #   voxels), and in its early exits 30 of the 271 parts graspable in the truth had a mask beyond
-                         #   the 60 highest, most of them flat on the floor
+  wall_margin: 0.0       # m: masks whose median point lies this near a bin wall go to the pose estimator after the others
+                         #   (highest first among each; 0: none). Part B, s25_rep30: 16 % of the targets lay within 2 cm of
+                         #   a wall, 4.6 % of the attempts' (each of those 18 scenes still had a pick with every such target
+                         #   made voxels). At 0.02 with 1000 proposals (s26_c30, 30 min): 877 MPPH / 97.1 % / 9.2 % early
+                         #   exits, 12.5 and 32.5 % in minutes 20-30, where parts graspable in the truth near the walls went
+                         #   beyond the 60 highest (7 of 532 in its late early exits; 118 others beyond them too)
   score_threshold: null  # the Mask R-CNN's detections kept from this score (null: the bundle's detector/config.json, 0.5).
                          #   Part B's session-23 detector, 10 views of s23_aa30 re-rendered: of the parts >= 80 % visible
                          #   a mask (IoU >= 0.5) found 54 % at 0.5 (65 masks a view), 59 % at 0.4, 63 % at 0.3 (82), 66 % at 0.2;
                          #   today's (dense synthetic heaps), 27 views: 59 % at 0.5 (74), 63 %, 66 % (93), 69 %
-  proposals: 1000        # region proposals the Mask R-CNN keeps per view (null: the bundle's detector/config.json, 500 before
-                         #   NMS per level, 300 after). A full heap shows ~150 parts: part B, 12 views of s25_rep30
-                         #   re-rendered, parts >= 80 % visible found 60 % at 300, 64 % at 1000 (73 -> 91 masks a view,
-                         #   segmenting 0.6 -> 0.96 s of CPU)
+  proposals: null        # region proposals the Mask R-CNN keeps per view, before its RPN's NMS (per level) and after it
+                         #   (null: the bundle's detector/config.json, 500 and 300). A full heap shows ~150 parts: part B,
+                         #   12 views of s25_rep30 re-rendered, parts >= 80 % visible found 60 % at 300, 64 % at 1000 (73 ->
+                         #   91 masks a view, segmenting 0.6 -> 0.96 s of CPU). In runs 1000 gave no gain: s26_nowall30
+                         #   NOWALL; late views hold ~95 masks and the
+                         #   60 highest leave out more of the low parts on the floor that are graspable there
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop
