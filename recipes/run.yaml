@@ -84,9 +84,9 @@ perceive:                # per view, in the masked-time worker
   proposals: null        # region proposals the Mask R-CNN keeps per view, before its RPN's NMS (per level) and after it
                          #   (null: the bundle's detector/config.json, 500 and 300). A full heap shows ~150 parts: part B,
                          #   12 views of s25_rep30 re-rendered, parts >= 80 % visible found 60 % at 300, 64 % at 1000 (73 ->
-                         #   91 masks a view, segmenting 0.6 -> 0.96 s of CPU). In runs 1000 gave no gain: s26_nowall30
-                         #   NOWALL; late views hold ~95 masks and the
-                         #   60 highest leave out more of the low parts on the floor that are graspable there
+                         #   91 masks a view, segmenting 0.6 -> 0.96 s of CPU). In runs 1000 gave no gain: s26_nowall30,
+                         #   24 min: 880 MPPH / 97.3 % / 2.4 % (s25_rep30: 981 / 97.2 / 2.9 over 30); late views hold ~95
+                         #   masks, and the 60 highest leave out more of the low parts on the floor that are graspable there
 
 faults:                  # continue | stop, per fault; every fault is logged with its reason
   collision: continue    # a contact of the arm or gripper with the static cell, or a protective stop
