@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pickalo.runtime.geometry import F64, apply, inverse
+from pickalo.runtime.geometry import F64, apply
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.scene import StaticBox
 from pickalo.runtime.symmetric import centre
@@ -64,12 +64,8 @@ def check(T_cam_obj: F64, centroid: F64, mask: NDArray[np.bool_], depth: NDArray
 def penetration(T_world_obj: F64, points: F64, static: Sequence[StaticBox]) -> float:
     """m: how deep the deepest of the part's `points` (object frame) lies inside a static box, the part at T_world_obj
     (0: in none)."""
-    world, deepest = apply(T_world_obj, points), 0.0
-    for box in static:
-        local = np.abs(apply(inverse(box.T_world_box), world))
-        depth = np.min(np.asarray(box.extents) / 2 - local, axis=1)
-        deepest = max(deepest, float(depth.max(initial=0.0)))
-    return deepest
+    world = apply(T_world_obj, points)
+    return max((float(-box.excess(world).max(axis=1).min(initial=0.0)) for box in static), default=0.0)
 
 
 def in_static(T_world_obj: F64, points: F64, static: Sequence[StaticBox], cfg: Any) -> bool:

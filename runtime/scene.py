@@ -41,6 +41,11 @@ class StaticBox:
     extents: tuple[float, float, float]  # m, full side lengths
     T_world_box: F64  # box centre and axes
 
+    def excess(self, points: F64) -> F64:
+        """(N, 3) m by which each world point lies beyond the box's faces along each box axis (negative: within)."""
+        local = apply(inverse(self.T_world_box), np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        return np.abs(local) - np.asarray(self.extents) / 2
+
 
 @dataclass(frozen=True)
 class Target:

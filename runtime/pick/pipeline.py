@@ -31,7 +31,7 @@ from pickalo.runtime.cell import Camera, Frame
 from pickalo.runtime.collision import bin_walls
 from pickalo.runtime.depth import DepthEstimator, DepthInput, StereoRig
 from pickalo.runtime.errors import ConfigError
-from pickalo.runtime.geometry import F64, apply, inverse
+from pickalo.runtime.geometry import F64, inverse
 from pickalo.runtime.grasp_planning import GraspPlanner, PickPlan
 from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
@@ -91,15 +91,20 @@ def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64
         if sel.any():
             mid = np.median(P[sel], axis=0)
             top[i] = float(mid[2])
-            near[i] = any(box_distance(b, mid) < margin for b in walls)
+            near[i] = margin > 0 and any(float(np.linalg.norm(np.maximum(b.excess(mid), 0.0))) < margin for b in walls)
     group = np.where(np.isfinite(top), near, 2)  # 0: the others, 1: against a wall, 2: no depth
     return np.lexsort((-top, group))
 
 
-def box_distance(box: StaticBox, point: F64) -> float:
-    """m from a world point to a static box (0 inside it)."""
-    local = np.abs(apply(inverse(box.T_world_box), np.asarray(point, dtype=np.float64).reshape(1, 3))[0])
-    return float(np.linalg.norm(np.maximum(local - np.asarray(box.extents) / 2, 0.0)))
+def _distance(value: Any, name: str) -> float:
+    """A recipe's distance in metres, checked: a number >= 0."""
+    try:
+        d = float(value)
+    except (TypeError, ValueError):
+        d = float("nan")
+    if not d >= 0:
+        raise ConfigError(f"{name} is a distance (m) >= 0, got {value!r}")
+    return d
 
 
 class Perception:
@@ -112,14 +117,12 @@ class Perception:
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
-        self.max_instances, self.wall_margin, self.walls = int(cfg.max_instances), float(cfg.wall_margin), bin_walls(static)
+        self.max_instances, self.walls = int(cfg.max_instances), bin_walls(static)
+        self.wall_margin = _distance(cfg.wall_margin, "perceive.wall_margin")
+        _distance(cfg.rejection.static_depth, "perception recipe rejection.static_depth")
         self.model_points = np.asarray(builder.model.mesh.vertices, dtype=np.float64)  # the rejection's static test
-        if not float(cfg.rejection.static_depth) >= 0:
-            raise ConfigError(f"perception recipe rejection.static_depth is a distance (m) >= 0, got {cfg.rejection.static_depth}")
         if self.max_instances < 1:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")
-        if not self.wall_margin >= 0:
-            raise ConfigError(f"perceive.wall_margin is a distance (m) >= 0, got {self.wall_margin}")
         self.association = float(buffer.cfg.distance)  # an estimate within this of a track's centroid fed it
         self.stopped: list[tuple[F64, float]] = []  # (points, cell time): where approaches were stopped
         self.seen = np.zeros((0, 3))  # the last perceived view's own voxel centres (scene.carry: the next scene's too)
