@@ -27,7 +27,7 @@ from pickalo.runtime.geometry import F64, inverse, transform
 from pickalo.runtime.gripper import Box
 from pickalo.runtime.gripper import Gripper as GripperModel
 from pickalo.runtime.partmodel import PartModel
-from pickalo.runtime.pick.pipeline import Perception, PickPipeline, stereo_rig
+from pickalo.runtime.pick.pipeline import Perception, PickPipeline, recipe_distance, stereo_rig
 from pickalo.runtime.pick.worker import Worker
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.scene import SceneBuilder
@@ -191,6 +191,8 @@ def build(cfg: Any) -> Run:
     scene = SceneBuilder(model, cfg.perception.scene)  # its recipe checks: before the cell's ~40 s build
     threshold = detection_threshold(cfg.perceive.score_threshold)  # and these
     proposals = proposal_count(cfg.perceive.proposals)
+    recipe_distance(cfg.perceive.wall_margin, "perceive.wall_margin")
+    recipe_distance(cfg.perception.rejection.static_depth, "perception recipe rejection.static_depth")
     p = cfg.perception
     estimator = None if cfg.poses == "oracle" else make_pose_estimator(model, p.pose, int(cfg.planning.seed))  # and its
     sim = SimCell(cfg, bundle, seed=cfg.seed, parts=cfg.parts)

@@ -96,7 +96,7 @@ def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64
     return np.lexsort((-top, group))
 
 
-def _distance(value: Any, name: str) -> float:
+def recipe_distance(value: Any, name: str) -> float:
     """A recipe's distance in metres, checked: a number >= 0."""
     try:
         d = float(value)
@@ -118,8 +118,8 @@ class Perception:
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
         self.max_instances, self.walls = int(cfg.max_instances), bin_walls(static)
-        self.wall_margin = _distance(cfg.wall_margin, "perceive.wall_margin")
-        _distance(cfg.rejection.static_depth, "perception recipe rejection.static_depth")
+        self.wall_margin = recipe_distance(cfg.wall_margin, "perceive.wall_margin")
+        recipe_distance(cfg.rejection.static_depth, "perception recipe rejection.static_depth")
         self.model_points = np.asarray(builder.model.mesh.vertices, dtype=np.float64)  # the rejection's static test
         if self.max_instances < 1:
             raise ConfigError(f"perceive.max_instances must be at least 1, got {self.max_instances}")

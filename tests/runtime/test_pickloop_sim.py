@@ -192,7 +192,8 @@ def test_save_scenes_is_one_of_three_and_needs_a_run_directory(bundle_b, cache, 
 
 
 def test_a_bad_pose_recipe_is_refused_before_the_cell_is_built(bundle_b, cache, tmp_path, monkeypatch):
-    """The pose estimator's recipe checks come before the simulated cell's build (~40-120 s); nothing is written."""
+    """The pose estimator's recipe checks, and the perception knobs', come before the simulated cell's build (~40-120 s);
+    nothing is written."""
     import pickalo.runtime.sim.cell as sim_cell
 
     def no_cell(*a, **k):
@@ -202,6 +203,11 @@ def test_a_bad_pose_recipe_is_refused_before_the_cell_is_built(bundle_b, cache, 
     for bad in ("perception.pose.icp.converged=-1", "perception.pose.icp.converged=soon", "perception.pose.prior_min_score=often"):
         with pytest.raises(ConfigError, match=bad.split("=")[0].removeprefix("perception.pose.")):
             build(recipe(bundle_b, cache, tmp_path / "run", "poses=estimator", bad))
+    assert not (tmp_path / "run").exists()
+    for bad, says in (("perceive.wall_margin=-0.01", "wall_margin"), ("perceive.wall_margin=near", "wall_margin"),
+                      ("perception.rejection.static_depth=deep", "static_depth"), ("perceive.proposals=0", "proposals")):
+        with pytest.raises(ConfigError, match=says):
+            build(recipe(bundle_b, cache, tmp_path / "run", bad))
     assert not (tmp_path / "run").exists()
 
 
