@@ -49,12 +49,16 @@ _NONE = np.zeros(0, dtype=int)
 def _exact(requests: Iterable[coal.CollisionRequest]) -> None:
     """Turn off the GJK warm start pinocchio enables on every pair's request. With it, coal 3.0.3 read a gripper body
     35 mm deep in a bin wall as free once an unrelated box-box query had run earlier in the process
-    (test_planning_collision.py); without it the planning bench's plans and times are the same."""
+    (test_planning_collision.py); without it the planning bench's plans and times are the same.
+    And run GJK with Nesterov acceleration: pinocchio asks for no contact, and coal 3.0.3's plain GJK then read a box
+    4 mm deep in another as free (the wrist camera in a bin wall: 1 of 152,000 grasps of part B's run scenes, where an
+    exact separating-axis test and the accelerated GJK agree on every one; ~7 % more time a static query)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the flag is deprecated, and still read by coal 3.0
         for r in requests:
             r.enable_cached_gjk_guess = False
             r.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            r.gjk_variant = coal.GJKVariant.NesterovAcceleration
 
 
 def cell_geometry(cell: Any) -> tuple[list[StaticBox], F64, float]:

@@ -284,3 +284,39 @@ def test_the_static_check_does_not_depend_on_what_coal_was_asked_before():
     assert p.returncode == 0, p.stderr
     none, sampled, static = p.stdout.split()[-3:]
     assert none == "True" and int(sampled) > 0 and static == sampled, p.stdout
+
+
+def test_a_box_4_mm_deep_in_a_wall_collides():
+    """The wrist camera of a grasp in part B's run scenes, 4 mm deep in a bin wall (two of its corners inside the wall
+    itself, before the static clearance grows it): coal 3.0.3's plain GJK, asked for no contact as pinocchio asks,
+    reads it as free. Here the camera box rides 1 m behind the TCP, so nothing else of the gripper nears the wall."""
+    from dataclasses import replace
+
+    from pickalo.runtime.collision import CollisionWorld
+    from pickalo.runtime.geometry import apply, inverse
+    from pickalo.runtime.gripper import Box, Gripper
+    from pickalo.runtime.kinematics import Kinematics
+
+    T_world_camera = np.array([
+        [-0.021008250149615663, 0.7611855695065549, -0.6481937844507873, -0.25161695739469064],
+        [0.8856278098836223, -0.2866745405684104, -0.3653506400030389, -0.0932438746738255],
+        [-0.4639202903370258, -0.581733819340833, -0.6681045783773205, -0.03735996801069323],
+        [0.0, 0.0, 0.0, 1.0]])
+    wall = StaticBox("bin_wall", (0.576, 0.012, 0.22), np.array([
+        [2.67948966348186e-08, -0.9999999999999997, 0.0, -0.25600000000000006],
+        [0.9999999999999997, 2.67948966348186e-08, 0.0, -5.1982099471548084e-09],
+        [0.0, 0.0, 1.0, -0.09],
+        [0.0, 0.0, 0.0, 1.0]]))
+    camera = Box("camera", (0.09, 0.025, 0.025), transform(t=(0.0, 0.0, -1.0)))
+    T_world_tcp = T_world_camera @ inverse(camera.T)
+    depth = -wall.excess(apply(T_world_tcp, camera.corners())).max(axis=1)
+    assert np.sort(depth)[-2:] == pytest.approx([0.0021, 0.0040], abs=1e-4)  # the ground truth: two corners inside
+
+    planning, robot, _ = recipes()
+    gripper = replace(Gripper.load("robotiq_2f85"), extra=(camera,))
+    kin = Kinematics.from_recipes(robot, gripper, planning)
+    world = CollisionWorld(kin, gripper, None, 0.05, np.array(robot.home, dtype=float), static_clearance=0.001)
+    world.set_scene([wall])
+    assert world.gripper_collides(T_world_tcp, ["static"])
+    assert world.gripper_batch(T_world_tcp[None], np.array([gripper.stroke_max]), ("static",)).tolist() == [0]
+    assert world.gripper_contacts(T_world_tcp, ["static"]) == [("camera", "bin_wall")]
