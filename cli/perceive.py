@@ -137,7 +137,7 @@ def run(cfg: Any, log=print) -> dict[str, Any]:
         perception = Perception(
             make_depth_estimator(pc.depth), segmenter, make_pose_estimator(model, pc.pose, int(cfg.seed)),
             PoseBuffer(model, pc.buffer), SceneBuilder(model, pc.scene), static, stereo_rig(cell.camera), model.centroid,
-            SimpleNamespace(rejection=pc.rejection, max_instances=10**6, wall_margin=0.0, busy_distance=0.0),
+            SimpleNamespace(rejection=pc.rejection, max_instances=10**6, wall_margin=0.0, ring=pc.instances.ring, busy_distance=0.0),
         )
         log(f"bin of {len(cell.world.part_poses())} x {bundle.name}; {cfg.views} view(s), segmenter={cfg.segmenter}, "
             f"depth={pc.depth.method}, buffer={'on' if pc.buffer.enabled else 'off'}")

@@ -77,6 +77,12 @@ pose:
                          #   had such a track; from it 0.2-3.3 mm and 0.5-3.5 deg off the truth, from scratch 0.2-2.0 mm
                          #   and 0.2-3.0 deg; of 4 the voting got wrong (flipped, 20 mm off) 1 came out right, 3 scored
                          #   below and went from scratch. Default perception, 10 min: job compute p50 3.9 -> 2.9 s
+instances:               # the order in which a view's masks reach the pose estimator (a run estimates perceive.max_instances)
+  ring: [0.004, 0.020]   # m: a mask's prominence (its median height less that of the band this far beyond its edge) orders
+                         #   them, most prominent first (runtime/pick/pipeline.py prominent_first). Part B, the views of
+                         #   s27_def30's 17 late early exits re-rendered from their truth: of 145 segmented parts with a free
+                         #   gripper pose in the truth, the first 60 masks by height held 87, by prominence 139; 12 views of
+                         #   its first 15 minutes: 110 and 117 of 121
 rejection:
   enabled: true
   margin: 0.003          # m; reject when ||t_obj|| < ||t_BB|| - margin. Part B (a cup: seen into, its visible surface lies

@@ -27,7 +27,7 @@ from pickalo.runtime.geometry import F64, inverse, transform
 from pickalo.runtime.gripper import Box
 from pickalo.runtime.gripper import Gripper as GripperModel
 from pickalo.runtime.partmodel import PartModel
-from pickalo.runtime.pick.pipeline import Perception, PickPipeline, recipe_distance, stereo_rig
+from pickalo.runtime.pick.pipeline import Perception, PickPipeline, recipe_distance, recipe_ring, stereo_rig
 from pickalo.runtime.pick.worker import Worker
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.scene import SceneBuilder
@@ -192,6 +192,7 @@ def build(cfg: Any) -> Run:
     threshold = detection_threshold(cfg.perceive.score_threshold)  # and these
     proposals = proposal_count(cfg.perceive.proposals)
     recipe_distance(cfg.perceive.wall_margin, "perceive.wall_margin")
+    recipe_ring(cfg.perception.instances.ring)
     recipe_distance(cfg.perception.rejection.static_depth, "perception recipe rejection.static_depth")
     p = cfg.perception
     estimator = None if cfg.poses == "oracle" else make_pose_estimator(model, p.pose, int(cfg.planning.seed))  # and its
@@ -209,7 +210,7 @@ def build(cfg: Any) -> Run:
             OraclePoseEstimator(sim.truth, float(cfg.oracle_min_overlap)) if estimator is None else estimator, PoseBuffer(model, p.buffer),
             scene, static, stereo_rig(camera), model.centroid,
             SimpleNamespace(rejection=p.rejection, max_instances=cfg.perceive.max_instances,
-                           wall_margin=cfg.perceive.wall_margin, busy_distance=cfg.disturb_radius))
+                           wall_margin=cfg.perceive.wall_margin, ring=p.instances.ring, busy_distance=cfg.disturb_radius))
         planner = make_planner(cfg, bundle)
         views = Viewpoints(planner.kin, planner.world, T_world_bin, cfg.planning.viewpoints, np.asarray(cfg.robot.home, dtype=np.float64))
     except BaseException:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from pickalo.runtime import rejection
@@ -73,27 +74,57 @@ def stereo_rig(camera: Camera) -> StereoRig:
     return StereoRig(K_ir=K, baseline=float(camera.baseline), T_rgb_ir=np.eye(4), K_rgb=K, rgb_size=size)
 
 
-def highest_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64, stride: int = 4,
-                  walls: Sequence[StaticBox] = (), margin: float = 0.0) -> np.ndarray:
-    """Instance order for the pose estimator: the highest in the bin first (the median world height of each mask's
-    depth points, on every `stride`-th pixel). The top of the heap is what a gripper can reach; a detector's score
-    or a mask's size prefers large, flat-lying parts anywhere. Masks whose median point lies within `margin` of one of
-    the `walls` come after the others (a part against a wall is seldom graspable), highest first among them; masks
-    without depth come last."""
+def prominent_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F64, ring: tuple[float, float],
+                    stride: int = 4, walls: Sequence[StaticBox] = (), margin: float = 0.0) -> np.ndarray:
+    """Instance order for the pose estimator: the parts that stand out most from what lies around them first. A mask's
+    prominence is the median world height of its depth points (every `stride`-th pixel) less that of the band around
+    it from ring[0] to ring[1] (m) beyond its edge; ties, and masks whose band has no depth, by height. A part on top
+    of the heap or lying free on the floor stands out; one sunk between its neighbours or against a wall does not.
+    Height alone gave the places of the free parts low on the floor, late in a run, to those along the walls. Masks
+    whose median point lies within `margin` of one of the `walls` come after the others; masks without depth last."""
     if not len(masks):
         return np.zeros(0, dtype=int)
-    u, v = image_pixels(depth.shape[1], depth.shape[0], stride).T
+    h, w = depth.shape
+    u, v = image_pixels(w, h, stride).T  # row-major: a (rows, cols) grid of every stride-th pixel
+    grid = (-(-h // stride), -(-w // stride))
     P = backproject(depth, K, v, u) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]  # world point of every sampled pixel
-    valid = depth[v, u] > 0
-    top, near = np.full(len(masks), -np.inf), np.zeros(len(masks), bool)
+    valid = (depth[v, u] > 0).reshape(grid)
+    Z = np.where(valid, P[:, 2].reshape(grid), np.nan)
+    top, prominence = np.full(len(masks), -np.inf), np.full(len(masks), -np.inf)
+    near = np.zeros(len(masks), bool)
     for i, m in enumerate(masks):
-        sel = m[v, u] & valid
-        if sel.any():
-            mid = np.median(P[sel], axis=0)
-            top[i] = float(mid[2])
-            near[i] = margin > 0 and any(float(np.linalg.norm(np.maximum(b.excess(mid), 0.0))) < margin for b in walls)
+        on = m[::stride, ::stride]  # the mask on the grid
+        sel = on & valid
+        if not sel.any():
+            continue
+        mid = np.median(P[sel.ravel()], axis=0)
+        top[i] = float(mid[2])
+        near[i] = margin > 0 and any(float(np.linalg.norm(np.maximum(b.excess(mid), 0.0))) < margin for b in walls)
+        # the band in grid cells at the mask's distance; dilated on the grid (the image's would cost ~0.5 ms a mask)
+        cells = [max(1, int(round(r * K[0, 0] / (stride * float(np.median(depth[::stride, ::stride][sel])))))) for r in ring]
+        rows, cols = np.nonzero(on.any(axis=1))[0], np.nonzero(on.any(axis=0))[0]
+        r0, r1 = max(0, rows[0] - cells[1] - 1), min(grid[0], rows[-1] + cells[1] + 2)
+        c0, c1 = max(0, cols[0] - cells[1] - 1), min(grid[1], cols[-1] + cells[1] + 2)
+        crop = on[r0:r1, c0:c1].astype(np.uint8)
+        inner, outer = (cv2.dilate(crop, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0 for r in cells)
+        around = Z[r0:r1, c0:c1][outer & ~inner]
+        around = around[np.isfinite(around)]
+        if len(around):
+            prominence[i] = top[i] - float(np.median(around))
     group = np.where(np.isfinite(top), near, 2)  # 0: the others, 1: against a wall, 2: no depth
-    return np.lexsort((-top, group))
+    return np.lexsort((-top, -prominence, group))
+
+
+def recipe_ring(value: Any) -> tuple[float, float]:
+    """The perception recipe's instances.ring checked: two distances (m), the first below the second."""
+    name = "perception recipe instances.ring"
+    try:
+        inner, outer = (recipe_distance(r, name) for r in value)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{name} is [inner, outer] (m), got {value!r}") from e
+    if not inner < outer:
+        raise ConfigError(f"{name} needs inner < outer, got {value!r}")
+    return inner, outer
 
 
 def recipe_distance(value: Any, name: str) -> float:
@@ -112,13 +143,15 @@ class Perception:
 
     def __init__(self, depth: DepthEstimator, segmenter: Segmenter, poses: PoseEstimator, buffer: PoseBuffer,
                  builder: SceneBuilder, static: list[StaticBox], rig: StereoRig, centroid: F64, cfg: Any) -> None:
-        """`cfg`: perception's `rejection` section, the run recipe's `perceive.max_instances` and `wall_margin`, and
+        """`cfg`: perception's `rejection` section and `instances.ring`, the run recipe's `perceive.max_instances` and
+        `wall_margin`, and
         `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are not offered)."""
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)
         self.max_instances, self.walls = int(cfg.max_instances), bin_walls(static)
         self.wall_margin = recipe_distance(cfg.wall_margin, "perceive.wall_margin")
+        self.ring = recipe_ring(cfg.ring)
         recipe_distance(cfg.rejection.static_depth, "perception recipe rejection.static_depth")
         self.model_points = np.asarray(builder.model.mesh.vertices, dtype=np.float64)  # the rejection's static test
         if self.max_instances < 1:
@@ -178,7 +211,7 @@ class Perception:
         t, info["depth_s"] = tick(), tick() - t
         inst = self.segmenter.segment(frame.rgb)
         K = self.rig.K_rgb
-        order = highest_first(inst.masks, depth, K, T_world_cam, walls=self.walls, margin=self.wall_margin)
+        order = prominent_first(inst.masks, depth, K, T_world_cam, self.ring, walls=self.walls, margin=self.wall_margin)
         masks = [inst.masks[i] for i in order[:self.max_instances]]
         t, info["segment_s"] = tick(), tick() - t
         moved = [centre(self.buffer.tracks[tr].pose, self.centroid) for tr, _ in outcomes if tr in self.buffer.tracks]

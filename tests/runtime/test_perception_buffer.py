@@ -113,6 +113,24 @@ def test_exposure_needs_two_observations_and_the_latest_view():
     assert len(buf.confirmed()) == 2
 
 
+def test_a_part_that_moved_is_followed_once_max_samples_views_show_it_there():
+    """A track fuses only its newest max_samples views: a part nudged 4 mm by the picks around it is where the third
+    view since says with 3 of them; with 20, the ten views from before the move hold the fused pose ~3 mm back."""
+    model = sb.sample_model("part_b")
+    rng = np.random.default_rng(6)
+    before = transform(random_rotation(rng), [0.0, 0.0, 0.05])
+    after = transform(t=[0.004, 0.0, 0.0]) @ before
+    lag = {}
+    for keep in (3, 20):
+        buf = PoseBuffer(model, sb.perception_cfg(f"perception.buffer.max_samples={keep}").buffer)
+        for T in [before] * 10 + [after] * 3:
+            buf.update([noisy(T, rng, 0.2, 0.0002, model.centroid)], [0.8])
+        (track,) = buf.exposed()
+        assert track.observations == 13 and len(track.samples) == min(keep, 13)
+        lag[keep] = errors(model, track.pose, after)[1]
+    assert lag[3] < 0.0007 and lag[20] > 0.0025
+
+
 def test_picked_parts_and_free_space_invalidate_tracks():
     model = sb.sample_model("part_a")
     cfg = sb.perception_cfg().buffer

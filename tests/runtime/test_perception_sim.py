@@ -11,7 +11,7 @@ import trimesh
 from pickalo.cli.perceive import main as perceive_main
 from pickalo.cli.perceive import run
 from pickalo.runtime.config import compose
-from pickalo.runtime.errors import InputError
+from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.segmenter import Instances
 from pickalo.runtime.geometry import axis_angle, inverse, transform
 from pickalo.runtime.scene import StaticBox
@@ -99,10 +99,11 @@ def test_perceive_refuses_bad_arguments(tmp_path):
         perceive_main(["bundle"])
 
 
-def test_the_pose_estimator_gets_the_highest_instances_first():
-    """A camera 1 m up looking straight down: masks over depth 0.5, 0.7 and 0.6 m are parts 0.5, 0.3 and
-    0.4 m high; a mask with no depth goes last; the order is by height, not by the detector's."""
-    from pickalo.runtime.pick.pipeline import highest_first
+def test_the_pose_estimator_gets_the_most_prominent_instances_first():
+    """A camera 1 m up looking straight down: side by side, masks over depth 0.5, 0.7 and 0.6 m are parts 0.5, 0.3 and
+    0.4 m high. The first stands 0.2 m over the band beside it, the third 0.1 m, the second lies 0.15 m under its
+    neighbours; a mask with no depth goes last; the detector's order does not count."""
+    from pickalo.runtime.pick.pipeline import prominent_first
 
     K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
     T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -112,13 +113,44 @@ def test_the_pose_estimator_gets_the_highest_instances_first():
     for i, (cols, d) in enumerate(((slice(0, 20), 0.5), (slice(20, 40), 0.7), (slice(40, 60), 0.6), (slice(60, 80), 0.0))):
         masks[i, :, cols] = True
         depth[:, cols] = d
-    assert highest_first(masks, depth, K, T_world_cam).tolist() == [0, 2, 1, 3]
-    assert highest_first(masks[:0], depth, K, T_world_cam).tolist() == []
-    # A wall whose face is 1 cm beyond the highest mask's median point (x = -0.16 m): that mask after the other two
+    ring = (0.004, 0.02)
+    assert prominent_first(masks, depth, K, T_world_cam, ring).tolist() == [0, 2, 1, 3]
+    assert prominent_first(masks[:0], depth, K, T_world_cam, ring).tolist() == []
+    # A wall whose face is 1 cm beyond the first mask's median point (x = -0.16 m): that mask after the other two
     # within a 2 cm margin, first within 5 mm; the mask without depth last either way.
     wall = StaticBox("bin_wall_x-", (0.01, 2.0, 2.0), transform(t=(-0.175, 0.0, 0.5)))
-    assert highest_first(masks, depth, K, T_world_cam, walls=[wall], margin=0.02).tolist() == [2, 1, 0, 3]
-    assert highest_first(masks, depth, K, T_world_cam, walls=[wall], margin=0.005).tolist() == [0, 2, 1, 3]
+    assert prominent_first(masks, depth, K, T_world_cam, ring, walls=[wall], margin=0.02).tolist() == [2, 1, 0, 3]
+    assert prominent_first(masks, depth, K, T_world_cam, ring, walls=[wall], margin=0.005).tolist() == [0, 2, 1, 3]
+
+
+def test_a_part_free_on_the_floor_comes_before_one_sunk_in_the_heap():
+    """The floor 1 m under a camera looking down, a heap 0.25 m high on its left half. On the heap: a part on top
+    (3 cm over it) and one sunk 1 cm into it; on the floor a part 2 cm high. By height the sunk one would come second
+    and the floor part's estimate would be the one a limit of two leaves out; by prominence it comes second."""
+    from pickalo.runtime.pick.pipeline import prominent_first
+
+    K = np.array([[400.0, 0, 80], [0, 400.0, 60], [0, 0, 1]])  # 2.5 mm a pixel at 1 m
+    T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_world_cam[2, 3] = 1.0
+    depth = np.full((120, 160), 1.0, np.float32)
+    depth[:, :90] = 0.75  # the heap
+    masks = np.zeros((3, 120, 160), bool)
+    for i, (cols, d) in enumerate(((slice(10, 30), 0.72), (slice(50, 70), 0.76), (slice(115, 135), 0.98))):
+        masks[i, 40:80, cols] = True
+        depth[40:80, cols] = d
+    top, sunk, floor = 0, 1, 2
+    assert prominent_first(masks, depth, K, T_world_cam, (0.004, 0.02)).tolist() == [top, floor, sunk]
+    heights = [1.0 - d for d in (0.72, 0.76, 0.98)]
+    assert np.argsort(heights)[::-1].tolist() == [top, sunk, floor]  # what height alone would give
+
+
+def test_a_bad_ring_is_refused():
+    from pickalo.runtime.pick.pipeline import recipe_ring
+
+    assert recipe_ring([0.004, 0.02]) == (0.004, 0.02)
+    for bad in ([0.02, 0.004], [0.01], "ab", [-0.01, 0.02], None):
+        with pytest.raises(ConfigError, match="instances.ring"):
+            recipe_ring(bad)
 
 
 def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.0, static=()):
@@ -143,7 +175,7 @@ def small_perception(bundle_a, masks, estimator, max_instances=5, wall_margin=0.
     perception = Perception(make_depth_estimator(p.depth), Segmenter(), estimator, PoseBuffer(model, p.buffer),
                             SceneBuilder(model, p.scene), list(static), StereoRig(K, 0.05, np.eye(4), K, (w, h)), model.centroid,
                             SimpleNamespace(rejection=p.rejection, max_instances=max_instances, wall_margin=wall_margin,
-                                            busy_distance=0.02))
+                                            ring=p.instances.ring, busy_distance=0.02))
     T_world_cam = np.diag([1.0, -1.0, -1.0, 1.0])
     T_world_cam[2, 3] = 1.0
     return perception, T_world_cam, p
@@ -158,17 +190,17 @@ class FindsNothing:  # a pose estimator that records what it is handed
         return []
 
 
-def test_the_highest_parts_get_the_pose_estimates(bundle_a):
-    """perceive.max_instances masks reach the pose estimator, the highest parts first (camera 1 m up: 8 strips
-    of depth 0.90 .. 0.55 m)."""
+def test_the_most_prominent_parts_get_the_pose_estimates(bundle_a):
+    """perceive.max_instances masks reach the pose estimator, the most prominent first (camera 1 m over the floor: 8
+    strips of depth 0.90 .. 0.55 m with the floor between them, each standing its height over it)."""
     from pickalo.runtime.cell import Frame
 
     h, w = 60, 80
-    depth = np.zeros((h, w), np.float32)
+    depth = np.ones((h, w), np.float32)
     masks = np.zeros((8, h, w), bool)
     for i in range(8):
-        masks[i, :, 10 * i:10 * i + 10] = True
-        depth[:, 10 * i:10 * i + 10] = 0.9 - 0.05 * i  # strip 7 is the highest
+        masks[i, :, 10 * i:10 * i + 6] = True
+        depth[:, 10 * i:10 * i + 6] = 0.9 - 0.05 * i  # strip 7 is the highest
     est = FindsNothing()
     perception, T_world_cam, _ = small_perception(bundle_a, masks, est)
     seen = est.seen
