@@ -64,7 +64,7 @@ verify:                  # gripper checks from its encoders (paper: epsilon = 0.
   slip_window: 0.1       # s: ... on average over this long (single-sample encoder jitter is not a slip)
 
 perceive:                # per view, in the masked-time worker
-  max_instances: 60      # masks (the highest parts first) sent to the pose estimator; fewer give too few
+  max_instances: 60      # masks (the most prominent first: perception.instances.ring) sent to the pose estimator; fewer give too few
                          #   validated targets in a full bin (each must be seen in two views in a row): with 30,
                          #   about 25 targets, and every grasp in their top 18% often collides (early exits ~20%).
                          #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s).

@@ -97,7 +97,14 @@ buffer:
   angle_deg: 15.0        # association: geodesic rotation distance (mod symmetry) below ...
   distance: 0.010        # m ... and centroid distance below
   min_observations: 2    # exposed tracks were seen at least this often ...
-  max_samples: 20        # history kept per track (oldest dropped)
+  max_samples: 3         # views fused per track, the newest (older ones dropped; `observations` counts them all): a part
+                         #   nudged by the picks around it is where its track says within 3 views. Part B, s25_rep30's
+                         #   scenes: of the targets >= 0.5 confident (7+ views) that were > 2 mm off, 99.8 % had moved
+                         #   > 1 mm since first a target (their fused pose kept the older place). Its per-view centroids,
+                         #   recovered from the fused ones and fused again: attempted targets > 3 mm off 5.0 % with 20,
+                         #   3.2 % with 3 (5: 3.4 %, 2: 3.2 %; every target's median 0.62 -> 0.67 mm). 20 minutes of
+                         #   runs: s27_def30 (20) 98.5 % success (323/328), s27_ms3 (3) 99.4 % (316/318), attempts > 3 mm
+                         #   off 1.3 % (s25_rep30 over 30: 5.0 %)
   free_space: 0.01       # m; observed depth this far behind the part's surface is free space
   contradicted: 0.5      # fraction of the part's expected visible pixels seen as free space
   min_expected_px: 30    # a part expected to cover fewer pixels is not tested

@@ -33,7 +33,7 @@ def test_markley_mean_is_sign_blind_and_exact_for_equal_rotations():
 @pytest.mark.parametrize("name", ["part_a", "part_b"])
 def test_five_noisy_views_of_a_symmetric_part_beat_single_views(name):
     model = sb.sample_model(name)
-    cfg = sb.perception_cfg().buffer
+    cfg = sb.perception_cfg("perception.buffer.max_samples=5").buffer  # all five views fused
     rng = np.random.default_rng(1)
     single, fused = [], []
     for trial in range(20):
@@ -73,7 +73,7 @@ def test_cube_estimates_rotated_by_90_degrees_average_to_the_true_pose():
 
 def test_two_neighbouring_parts_are_never_merged():
     model = sb.sample_model("part_a")  # 50 x 30 x 15 mm
-    cfg = sb.perception_cfg().buffer
+    cfg = sb.perception_cfg("perception.buffer.max_samples=5").buffer  # all five views fused
     rng = np.random.default_rng(3)
     side = transform(random_rotation(rng), [0.0, 0.0, 0.05])
     pairs = [  # touching side by side (30 mm apart), and stacked (15 mm apart, same rotation)
