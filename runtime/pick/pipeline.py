@@ -88,7 +88,8 @@ def prominent_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F
     u, v = image_pixels(w, h, stride).T  # row-major: a (rows, cols) grid of every stride-th pixel
     grid = (-(-h // stride), -(-w // stride))
     P = backproject(depth, K, v, u) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]  # world point of every sampled pixel
-    valid = (depth[v, u] > 0).reshape(grid)
+    D = depth[v, u].reshape(grid)  # camera depth on the grid
+    valid = D > 0
     Z = np.where(valid, P[:, 2].reshape(grid), np.nan)
     top, prominence = np.full(len(masks), -np.inf), np.full(len(masks), -np.inf)
     near = np.zeros(len(masks), bool)
@@ -101,7 +102,7 @@ def prominent_first(masks: np.ndarray, depth: np.ndarray, K: F64, T_world_cam: F
         top[i] = float(mid[2])
         near[i] = margin > 0 and any(float(np.linalg.norm(np.maximum(b.excess(mid), 0.0))) < margin for b in walls)
         # the band in grid cells at the mask's distance; dilated on the grid (the image's would cost ~0.5 ms a mask)
-        cells = [max(1, int(round(r * K[0, 0] / (stride * float(np.median(depth[::stride, ::stride][sel])))))) for r in ring]
+        cells = [max(1, int(round(r * K[0, 0] / (stride * float(np.median(D[sel])))))) for r in ring]
         rows, cols = np.nonzero(on.any(axis=1))[0], np.nonzero(on.any(axis=0))[0]
         r0, r1 = max(0, rows[0] - cells[1] - 1), min(grid[0], rows[-1] + cells[1] + 2)
         c0, c1 = max(0, cols[0] - cells[1] - 1), min(grid[1], cols[-1] + cells[1] + 2)
@@ -144,8 +145,8 @@ class Perception:
     def __init__(self, depth: DepthEstimator, segmenter: Segmenter, poses: PoseEstimator, buffer: PoseBuffer,
                  builder: SceneBuilder, static: list[StaticBox], rig: StereoRig, centroid: F64, cfg: Any) -> None:
         """`cfg`: perception's `rejection` section and `instances.ring`, the run recipe's `perceive.max_instances` and
-        `wall_margin`, and
-        `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are not offered)."""
+        `wall_margin`, and `busy_distance` (its disturb_radius: targets this near the part being picked meanwhile are
+        not offered)."""
         self.depth, self.segmenter, self.poses, self.buffer, self.builder = depth, segmenter, poses, buffer, builder
         self.static, self.rig, self.centroid = list(static), rig, np.asarray(centroid, dtype=np.float64)
         self.rejection, self.busy_distance = cfg.rejection, float(cfg.busy_distance)

@@ -205,7 +205,8 @@ def test_a_bad_pose_recipe_is_refused_before_the_cell_is_built(bundle_b, cache, 
             build(recipe(bundle_b, cache, tmp_path / "run", "poses=estimator", bad))
     assert not (tmp_path / "run").exists()
     for bad, says in (("perceive.wall_margin=-0.01", "wall_margin"), ("perceive.wall_margin=near", "wall_margin"),
-                      ("perception.rejection.static_depth=deep", "static_depth"), ("perceive.proposals=0", "proposals")):
+                      ("perception.rejection.static_depth=deep", "static_depth"), ("perceive.proposals=0", "proposals"),
+                      ("perception.instances.ring=[0.02,0.004]", "instances.ring")):
         with pytest.raises(ConfigError, match=says):
             build(recipe(bundle_b, cache, tmp_path / "run", bad))
     assert not (tmp_path / "run").exists()
