@@ -10,7 +10,8 @@ The scene has three categories of obstacles, and every query names the ones it c
 Two bodies move in it, both pinocchio models: the arm with the gripper at its flange
 (joint configurations), and a free-flying gripper with its approach corridor (TCP poses),
 which screens grasps before any IK is solved (`gripper_batch` does a whole chunk of grasps
-against the static cell, or the voxels, in one C++ call per opening). Each body sees each category through its
+against the static cell, or the voxels, in one compiled call per opening: box_overlap's exact test where the
+gripper's pieces are boxes, else coal's batch). Each body sees each category through its
 own pinocchio GeometryModel and broad-phase manager (coal's collision objects, checked in
 C++), so a query is one call per category, cheapest first, stopping at the first contact;
 a new scene rebuilds only what changed (target slots are reused and re-placed).
@@ -28,6 +29,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from pickalo.runtime import box_overlap
+from pickalo.runtime.box_overlap import Boxes, Cells
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -181,6 +184,7 @@ class _View:
         if category != "static":  # the gripper keeps its clearance from the parts around the one it grasps
             for k in np.flatnonzero((self.kind == FINGER) | (self.kind == BODY)):
                 self.data.collisionRequests[int(k)].security_margin = body.part_clearance
+        self.margins = any(r.security_margin != 0 for r in self.data.collisionRequests)  # coal's distances, not overlap
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
         self.synced = -1  # the body's `moved` count when they were last brought up to date
@@ -341,6 +345,9 @@ class CollisionWorld:
         self._free.part_clearance = float(part_clearance)
         self._static_key: tuple | None = None
         self._pools: dict[str, tuple[object, float]] = {}  # category -> (batch manager of the free gripper's view, its opening)
+        self._box_pieces: dict[tuple[str, float], Boxes | None] = {}  # (category, opening) -> the view's pieces as boxes
+        self._obstacles: dict[str, Boxes | Cells] = {}  # category -> the scene's as boxes or cells (box_overlap)
+        box_overlap.warm()
         self._capacity = 0  # target slots in the views
         self._voxels = None
         self.set_scene([])
@@ -384,6 +391,8 @@ class CollisionWorld:
                 body.views["static"] = _View(body, "static", objs, np.full(len(objs), -1))
             self._static_key = key
             self._pools.pop("static", None)
+            self._obstacles["static"] = Boxes.of(np.array([b.T_world_box for b in static]).reshape(-1, 4, 4),
+                                                 (np.array([b.extents for b in static]).reshape(-1, 3) + grow) / 2)
         if len(poses) > self._capacity:
             self._capacity = max(len(poses), 2 * self._capacity, 8)
             objs = [(f"target_{i}", self.part, _FAR) for i in range(self._capacity)]
@@ -396,6 +405,9 @@ class CollisionWorld:
                     v.geom.geometryObjects[v.first + i].placement = _se3(poses[i]) if i < len(poses) else _FAR
         if voxels is not self._voxels:
             self._pools.pop("voxels", None)
+            self._obstacles.pop("voxels", None)
+            if voxels is not None:  # the octree's leaves on a grid, with the octree itself: scene loading, not planning
+                self._obstacles["voxels"] = Cells.from_leaves(np.array(voxels.toBoxes()), voxels.getResolution())
             for body in self.bodies:
                 body.views["voxels"] = None if voxels is None else _View(body, "voxels", [("voxels", voxels, pin.SE3.Identity())], np.full(1, -1))
             self._voxels = voxels
@@ -441,9 +453,11 @@ class CollisionWorld:
     def gripper_batch(self, T_world_tcp: np.ndarray, widths: np.ndarray, categories: Sequence[str] = BATCHED) -> np.ndarray:
         """(K,) int: for (K, 4, 4) TCP poses and (K,) openings, the index in `categories` (of BATCHED: "static", the
         corridor included, and "voxels", what no grasp target changes) of the first one the free gripper touches, as
-        gripper_collides(T, [category]) says, or -1 for none. Each category is one C++ batch per distinct opening
-        (pinocchio's broad-phase manager pool, one per category and scene, its fingers moved to each opening); a
-        pose that touches one is not checked against the next."""
+        gripper_collides(T, [category]) says (box_overlap's exact test finds also the overlaps under 0.2 mm that coal's
+        octree reads as free), or -1 for none. Each category is one compiled batch per distinct opening: box_overlap's
+        where the view's pieces are all boxes and keep no margin, else pinocchio's broad-phase manager pool (one per
+        category and scene, its fingers moved to each opening); a pose that touches one is not checked against the
+        next."""
         if not set(categories) <= set(BATCHED):
             raise InputError(f"only {BATCHED} are checked in batches, not {sorted(set(categories) - set(BATCHED))}: "
                              "a target's pairs depend on the grasp")
@@ -452,13 +466,17 @@ class CollisionWorld:
         if len(widths) != len(T):
             raise InputError(f"gripper_batch needs one opening per pose: {len(T)} poses, {len(widths)} openings")
         out = np.full(len(T), -1)
-        q = xyzquat(T) if len(T) else np.zeros((7, 0))
+        q = None  # the poses as pinocchio configurations, made if coal is asked
         for i, category in enumerate(categories):
             v = self._free.views[category]
             if v is None:
                 continue
             pool, opening = self._pools.get(category, (None, None))
             for w in np.unique(widths[out < 0]):
+                idx = np.flatnonzero((out < 0) & (widths == w))
+                if (pieces := self._pieces_as_boxes(category, float(w))) is not None:
+                    out[idx[pieces.hit(T[idx], self._obstacles[category])]] = i
+                    continue
                 if w != opening:
                     self.set_opening(float(w))
                     v.sync(self._free.placements, self._free.moved, -1, -1, len(self.target_poses))
@@ -471,11 +489,24 @@ class CollisionWorld:
                     else:
                         pool.sync(v.geom, list(range(v.first)))  # the gripper's pieces (this view's)
                     opening = float(w)
-                idx = np.flatnonzero((out < 0) & (widths == w))
+                q = xyzquat(T) if q is None else q
                 hit = np.asarray(pin.computeCollisionsInParallel(1, pool, q[:, idx], True, False), dtype=bool)
                 out[idx[hit]] = i
             self._pools[category] = (pool, opening)
         return out
+
+    def _pieces_as_boxes(self, category: str, opening: float) -> Boxes | None:
+        """The free gripper's pieces in the category's view, opened to `opening`, as boxes in the TCP frame: where all
+        are boxes and no pair keeps a margin, box_overlap decides the batch exactly (~15x faster than coal for part B's
+        static cell, ~4x for its voxels); else None, and coal does."""
+        key = (category, opening)
+        if key not in self._box_pieces:
+            v = self._free.views[category]
+            pieces = [p for gid, p in self._free_pieces if gid in v.index]
+            boxes = not v.margins and all(isinstance(p.geometry, coal.Box) for p in pieces)
+            self._box_pieces[key] = Boxes.of(np.array([p.pose(opening) for p in pieces]),
+                                             np.array([p.geometry.halfSide for p in pieces])) if boxes else None
+        return self._box_pieces[key]
 
     def robot_contacts(self, q: np.ndarray, check: Iterable[str] = ALL) -> list[tuple[str, str]]:
         """(piece, obstacle) names in contact: for messages and tests, not for the hot path."""

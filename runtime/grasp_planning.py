@@ -202,11 +202,12 @@ def utility(terms: dict[str, F64], w: Weights) -> F64:
 
 
 def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None,
-                  chunk_max: int | None = None) -> Iterator[np.ndarray]:
+                  chunk_max: int | None = None, block: int = 4096) -> Iterator[np.ndarray]:
     """Flat indices of the best ceil(fraction * N) scores, best first (ties: lower index
     first), `chunk` at a time, each chunk twice the last up to `chunk_max` (default: `chunk`):
-    the list is only sorted as far as it is read, and a long search is screened in few batches.
-    `last` (flat bool, like scores): those of the cut come after all the others, best first among them."""
+    the list is only sorted as far as it is read (`block` of it at a time, each twice the last), and a long search is
+    screened in few batches. `last` (flat bool, like scores): those of the cut come after all the others, best first
+    among them."""
     s = np.asarray(scores, dtype=np.float64).ravel()
     k = min(len(s), int(math.ceil(fraction * len(s) - 1e-9)))
     if k <= 0:
@@ -219,13 +220,18 @@ def ranked_chunks(scores: F64, fraction: float, chunk: int = 64, last: np.ndarra
         groups = (cut,)
     size, biggest = chunk, max(chunk, chunk_max or chunk)
     for rest in groups:
+        b = block
         while len(rest):
-            c = min(size, len(rest))
+            c = min(b, len(rest))
             pick = np.argpartition(-s[rest], c - 1)[:c] if c < len(rest) else np.arange(len(rest))
             idx = rest[pick]
-            yield idx[np.lexsort((idx, -s[idx]))]
+            idx = idx[np.lexsort((idx, -s[idx]))]
             rest = np.delete(rest, pick)
-            size = min(2 * size, biggest)
+            b *= 2
+            while len(idx):
+                yield idx[:size]
+                idx = idx[size:]
+                size = min(2 * size, biggest)
 
 
 def ranked(scores: F64, fraction: float, chunk: int = 64, last: np.ndarray | None = None,
@@ -345,7 +351,7 @@ class GraspPlanner:
                 t1 = time.perf_counter()
                 # The gripper against the static cell for the whole chunk in one batch, then against the voxels.
                 P_, M_ = np.divmod(chunk, M)
-                T = np.einsum("kij,kjl->kil", targets.poses[P_], self.candidates.T_obj_tcp[M_])
+                T = targets.poses[P_] @ self.candidates.T_obj_tcp[M_]
                 blocked = self.world.gripper_batch(T, self.openings[M_], BATCHED)  # index in BATCHED, -1: neither
                 stats.t_stage1 += time.perf_counter() - t1
                 done = 0  # the chunk's candidates accounted for

@@ -1,0 +1,126 @@
+"""The compiled box overlap (runtime/box_overlap.py) against an exact separating-axis depth written here in numpy,
+against coal, and the collision world's choice between the two."""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pytest
+import trimesh
+from omegaconf import OmegaConf
+
+from pickalo.runtime.box_overlap import Boxes, Cells
+from pickalo.runtime.collision import CollisionWorld, octree
+from pickalo.runtime.config import RECIPES
+from pickalo.runtime.geometry import axis_angle, transform
+from pickalo.runtime.gripper import Gripper, coal_transform
+
+from planning_cell import make_cell
+
+
+def depth(ca, Ra, ha, cb, Rb, hb) -> np.ndarray:
+    """How far box a overlaps (> 0) or stands apart from (< 0) each box b (centres cb (N, 3), half sizes hb (N, 3),
+    all turned by Rb) along their best separating axis: for boxes the 15 axes of the separating-axis theorem hold
+    the least penetration, so the sign is exact."""
+    axes = [Ra[:, i] for i in range(3)] + [Rb[:, j] for j in range(3)]
+    axes += [np.cross(Ra[:, i], Rb[:, j]) for i in range(3) for j in range(3)]
+    L = np.array([a / np.linalg.norm(a) for a in axes if np.linalg.norm(a) > 1e-9])  # (A, 3)
+    ra, rb = np.abs(L @ Ra) @ ha, np.atleast_2d(hb) @ np.abs(L @ Rb).T  # (A,), (N, A)
+    return np.min(ra + rb - np.abs(np.atleast_2d(cb - ca) @ L.T), axis=1)
+
+
+def random_pose(rng, spread: float) -> np.ndarray:
+    return transform(axis_angle(rng.normal(size=3), rng.uniform(0, np.pi)), rng.uniform(-spread, spread, 3))
+
+
+def test_two_boxes_overlap_as_the_separating_axes_and_coal_say():
+    rng = np.random.default_rng(3)
+    n, agree_hits = 3000, 0
+    for _ in range(n):
+        Ta, Tb = random_pose(rng, 0.05), random_pose(rng, 0.05)
+        ha, hb = rng.uniform(0.002, 0.04, 3), rng.uniform(0.002, 0.04, 3)
+        got = bool(Boxes.of(np.eye(4)[None], ha[None]).hit(Ta[None], Boxes.of(Tb[None], hb[None]))[0])
+        d = depth(Ta[:3, 3], Ta[:3, :3], ha, Tb[:3, 3], Tb[:3, :3], hb)[0]
+        res = coal.CollisionResult()
+        by_coal = coal.collide(coal.Box(*(2 * ha)), coal_transform(Ta), coal.Box(*(2 * hb)), coal_transform(Tb),
+                               coal.CollisionRequest(), res) > 0
+        assert got == (d > 0), d
+        if abs(d) > 1e-6:
+            assert by_coal == got, d
+        agree_hits += got
+    assert 0.3 * n < agree_hits < 0.7 * n  # both outcomes, often
+
+
+def test_cells_are_the_octrees_leaves_and_merged_leaves_fill_their_cells():
+    rng = np.random.default_rng(4)
+    r = 0.0025
+    tree = octree(rng.uniform(-0.05, 0.05, (500, 3)), r)
+    leaves = np.array(tree.toBoxes())
+    cells = Cells.from_leaves(leaves, r)
+    occupied = np.argwhere(cells.grid) * r + cells.origin + r / 2  # cell centres
+    np.testing.assert_allclose(np.unique(occupied.round(9), axis=0), np.unique(leaves[:, :3].round(9), axis=0))
+    merged = Cells.from_leaves(np.array([[0.005, 0.005, 0.005, 0.01, 1.0, 0.5], [0.0125, 0.0025, 0.0025, r, 1.0, 0.5]]), r)
+    assert merged.grid.sum() == 4 ** 3 + 1 and merged.grid.shape == (5, 4, 4)
+    assert merged.summed[-1, -1, -1] == merged.grid.sum()
+    empty = Cells.from_leaves(np.zeros((0, 6)), r)
+    assert not Boxes.of(np.eye(4)[None], np.full((1, 3), 1.0)).hit(np.eye(4)[None], empty).any()
+
+
+def test_boxes_meet_the_occupied_cells_exactly_and_coal_misses_only_grazes():
+    """Gripper-sized boxes near a cloud of voxels: the compiled search finds exactly the boxes that overlap a cell by
+    the exact depth; coal's octree agrees but for overlaps under 0.3 mm (it read a few such grazes as free)."""
+    rng = np.random.default_rng(5)
+    r = 0.0025
+    tree = octree(rng.uniform((-0.06, -0.06, -0.01), (0.06, 0.06, 0.01), (1500, 3)), r)
+    leaves = np.array(tree.toBoxes())
+    cells = Cells.from_leaves(leaves, r)
+    hits = grazes = 0
+    for size in ((0.003, 0.011, 0.015), (0.0675, 0.035, 0.0525)):  # a pad, the body
+        h = np.array(size)
+        piece = Boxes.of(np.eye(4)[None], h[None])
+        poses = np.stack([random_pose(rng, 0.07) for _ in range(300)])
+        got = piece.hit(poses, cells)
+        for T, g in zip(poses, got):
+            d = depth(T[:3, 3], T[:3, :3], h, leaves[:, :3], np.eye(3), leaves[:, 3:4] / 2 * np.ones(3)).max()
+            assert g == (d > 0), d
+            res = coal.CollisionResult()
+            by_coal = coal.collide(coal.Box(*(2 * h)), coal_transform(T), tree, coal_transform(np.eye(4)),
+                                   coal.CollisionRequest(), res) > 0
+            if by_coal != g:
+                assert g and d < 3e-4, d
+                grazes += 1
+            hits += g
+    assert 100 < hits < 500 and grazes < 10
+
+
+def test_a_gripper_with_a_cad_finger_is_screened_by_coal(tmp_path):
+    """Only boxes go through box_overlap: with a finger mesh the batches are coal's, and still the single queries'."""
+    cell = make_cell()
+    base = Gripper.load("robotiq_2f85")
+    boxes = [b for b in base.finger_boxes(0.0) if b.name.endswith("right")]
+    trimesh.util.concatenate([b.mesh() for b in boxes]).export(tmp_path / "finger.stl")
+    cfg = OmegaConf.load(RECIPES / "gripper" / "robotiq_2f85.yaml")
+    cfg.meshes.finger = "finger.stl"
+    cad = Gripper.from_recipe(cfg, root=tmp_path)
+    w = CollisionWorld(cell.kin, cad, None, 0.05, cell.home)
+    rng = np.random.default_rng(6)
+    down = np.diag([1.0, -1.0, -1.0])
+    heap = rng.uniform((-0.25, -0.15, 0.0), (0.25, 0.15, 0.04), (2000, 3))
+    w.set_scene(cell.static, None, octree((cell.T_world_bin[:3, :3] @ heap.T).T + cell.T_world_bin[:3, 3], 0.005))
+    assert w._pieces_as_boxes("voxels", 0.04) is None and w._pieces_as_boxes("static", 0.04) is None
+    Ts = np.stack([cell.T_world_bin @ transform(axis_angle(rng.normal(size=3), rng.uniform(0, 0.8)) @ down,
+                                                rng.uniform((-0.3, -0.2, 0.02), (0.3, 0.2, 0.12))) for _ in range(150)])
+    got = w.gripper_batch(Ts, np.full(len(Ts), 0.04))
+    w.set_opening(0.04)
+    want = [0 if w.gripper_collides(T, ["static"]) else 1 if w.gripper_collides(T, ["voxels"]) else -1 for T in Ts]
+    assert len(set(want)) == 3
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("clearance", [0.0, 0.002])
+def test_the_default_gripper_is_screened_by_box_overlap_unless_a_margin_is_kept(clearance):
+    cell = make_cell()
+    w = CollisionWorld(cell.kin, cell.gripper, None, 0.05, cell.home, part_clearance=clearance)
+    w.set_scene(cell.static, None, octree(np.zeros((1, 3)), 0.005))
+    assert w._pieces_as_boxes("static", 0.04) is not None  # the static cell keeps no margin from the gripper
+    assert (w._pieces_as_boxes("voxels", 0.04) is None) == (clearance > 0)
