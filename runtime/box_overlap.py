@@ -1,12 +1,15 @@
-"""Exact overlap of oriented boxes, compiled: the free gripper's batches against the static cell and the voxels.
+"""Exact overlap of oriented boxes, compiled: the free gripper's batches against the static cell, the voxels and the
+targets.
 
 A plan screens thousands of grasps (make bench ONLY=replan: ~6800 against the static cell and ~1700 against the
-voxels per plan of part B's full bin), and coal spends 5 and 21 us on each through pinocchio. When every piece of the
-gripper and every obstacle is a box, overlap is decided exactly by the separating-axis test (Gottschalk et al.'s 15
-axes), here at well under a microsecond a grasp. CollisionWorld.gripper_batch takes this path where it applies (box
-pieces, no security margin) and coal otherwise. The voxels are coal's octree leaves on a dense grid, with a summed
-occupancy table, so a box is split only where it meets occupied cells.
-"""
+voxels per plan of part B's full bin), and coal spends 5 and 21 us on each through pinocchio, and ~40 us on each
+survivor against the targets. When every piece of the gripper is a box, overlap is decided exactly by
+separating-axis tests (Gottschalk et al.'s 15 axes between boxes, Akenine-Moller's 13 between a box and a
+triangle) at well under a microsecond a grasp against the static cell's boxes. The voxels are coal's octree leaves on
+a dense grid with a summed occupancy table, so a box is halved only where it meets occupied cells; a part is its
+mesh's triangles under a tree of bounding boxes, its surface tested as coal tests it (a box wholly inside the
+material meets nothing). CollisionWorld.gripper_batch takes this path where it applies (box pieces, no security
+margin) and coal otherwise."""
 
 from __future__ import annotations
 
@@ -185,23 +188,127 @@ def _cells_hit(T: F64, pc: F64, pR: F64, ph: F64, G: np.ndarray, S: np.ndarray, 
     return out
 
 
+@njit(cache=True)
+def _triangle_meets_box(V: F64, c: F64, R: F64, h: F64, u: F64) -> bool:
+    """Whether triangle V (3 x 3, a vertex a row) meets the solid box (centre c, axes R's columns, half sizes h):
+    the 13 separating axes of Akenine-Moller's test in the box's frame (u: 3 x 3 scratch, the vertices there)."""
+    for r in range(3):
+        for a in range(3):
+            u[r, a] = R[0, a] * (V[r, 0] - c[0]) + R[1, a] * (V[r, 1] - c[1]) + R[2, a] * (V[r, 2] - c[2])
+    for a in range(3):  # the box's faces
+        if min(u[0, a], u[1, a], u[2, a]) > h[a] or max(u[0, a], u[1, a], u[2, a]) < -h[a]:
+            return False
+    for e in range(3):  # each edge crossed with each box axis
+        f0, f1, f2 = u[(e + 1) % 3, 0] - u[e, 0], u[(e + 1) % 3, 1] - u[e, 1], u[(e + 1) % 3, 2] - u[e, 2]
+        for a in range(3):
+            if a == 0:
+                L0, L1, L2 = 0.0, -f2, f1
+            elif a == 1:
+                L0, L1, L2 = f2, 0.0, -f0
+            else:
+                L0, L1, L2 = -f1, f0, 0.0
+            p0 = L0 * u[0, 0] + L1 * u[0, 1] + L2 * u[0, 2]
+            p1 = L0 * u[1, 0] + L1 * u[1, 1] + L2 * u[1, 2]
+            p2 = L0 * u[2, 0] + L1 * u[2, 1] + L2 * u[2, 2]
+            r = h[0] * abs(L0) + h[1] * abs(L1) + h[2] * abs(L2)
+            if min(p0, p1, p2) > r or max(p0, p1, p2) < -r:
+                return False
+    n0 = (u[1, 1] - u[0, 1]) * (u[2, 2] - u[0, 2]) - (u[1, 2] - u[0, 2]) * (u[2, 1] - u[0, 1])  # its plane
+    n1 = (u[1, 2] - u[0, 2]) * (u[2, 0] - u[0, 0]) - (u[1, 0] - u[0, 0]) * (u[2, 2] - u[0, 2])
+    n2 = (u[1, 0] - u[0, 0]) * (u[2, 1] - u[0, 1]) - (u[1, 1] - u[0, 1]) * (u[2, 0] - u[0, 0])
+    return abs(n0 * u[0, 0] + n1 * u[0, 1] + n2 * u[0, 2]) <= h[0] * abs(n0) + h[1] * abs(n1) + h[2] * abs(n2)
+
+
+@njit(cache=True)
+def _box_meets_mesh(c: F64, R: F64, h: F64, lo: F64, hi: F64, child: np.ndarray, start: np.ndarray, stop: np.ndarray,
+                    tris: F64, stack: np.ndarray, cb: F64, hb: F64, I: F64, Rs: F64, As: F64, ts: F64, u: F64) -> bool:
+    """Whether the box (in the mesh's frame) meets a triangle of the mesh's tree (Mesh)."""
+    stack[0] = 0
+    n = 1
+    while n:
+        n -= 1
+        k = stack[n]
+        for a in range(3):
+            cb[a], hb[a] = (lo[k, a] + hi[k, a]) / 2, (hi[k, a] - lo[k, a]) / 2
+        if not _overlap(c, R, h, cb, I, hb, Rs, As, ts):
+            continue
+        if child[k] < 0:
+            for t in range(start[k], stop[k]):
+                if _triangle_meets_box(tris[t], c, R, h, u):
+                    return True
+        else:
+            stack[n], stack[n + 1] = child[k], child[k] + 1
+            n += 2
+    return False
+
+
+@njit(cache=True)
+def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64, allowed: np.ndarray, centre: F64,
+               radius: float, lo: F64, hi: F64, child: np.ndarray, start: np.ndarray, stop: np.ndarray, tris: F64
+               ) -> np.ndarray:
+    """(K,) bool: the pieces at each TCP pose against the part's surface at every pose, the fingers not against the
+    pose allowed[k] (the part they grasp)."""
+    K, P = T.shape[0], poses.shape[0]
+    out = np.zeros(K, np.bool_)
+    c, R, cl, Rl = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
+    stack = np.empty(2 * lo.shape[0] + 2, np.int64)
+    cb, hb, I = np.empty(3), np.empty(3), np.eye(3)
+    Rs, As, ts, u = np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
+    world_c = np.empty((P, 3))  # each part's bounding sphere centre
+    for j in range(P):
+        for a in range(3):
+            world_c[j, a] = poses[j, a, 0] * centre[0] + poses[j, a, 1] * centre[1] + poses[j, a, 2] * centre[2] + poses[j, a, 3]
+    for k in range(K):
+        for i in range(pc.shape[0]):
+            _place(T, k, pc[i], pR[i], c, R)
+            reach = radius + np.sqrt(ph[i, 0] ** 2 + ph[i, 1] ** 2 + ph[i, 2] ** 2)
+            for j in range(P):
+                if finger[i] and j == allowed[k]:
+                    continue
+                d0, d1, d2 = c[0] - world_c[j, 0], c[1] - world_c[j, 1], c[2] - world_c[j, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 > reach * reach:
+                    continue
+                for a in range(3):  # the piece in the part's frame
+                    cl[a] = (poses[j, 0, a] * (c[0] - poses[j, 0, 3]) + poses[j, 1, a] * (c[1] - poses[j, 1, 3])
+                             + poses[j, 2, a] * (c[2] - poses[j, 2, 3]))
+                    for b in range(3):
+                        Rl[a, b] = poses[j, 0, a] * R[0, b] + poses[j, 1, a] * R[1, b] + poses[j, 2, a] * R[2, b]
+                if _box_meets_mesh(cl, Rl, ph[i], lo, hi, child, start, stop, tris, stack, cb, hb, I, Rs, As, ts, u):
+                    out[k] = True
+                    break
+            if out[k]:
+                break
+    return out
+
+
 @dataclass(frozen=True)
 class Boxes:
-    """Oriented boxes: centres (N, 3), rotations (N, 3, 3) whose columns are the box axes, half sizes (N, 3)."""
+    """Oriented boxes: centres (N, 3), rotations (N, 3, 3) whose columns are the box axes, half sizes (N, 3); of a
+    gripper, which are fingers (N,) bool: they may touch the part they grasp."""
 
     centers: F64
     rotations: F64
     halves: F64
+    fingers: np.ndarray
 
     @classmethod
-    def of(cls, poses: F64, halves: F64) -> Boxes:
+    def of(cls, poses: F64, halves: F64, fingers: np.ndarray | None = None) -> Boxes:
         P = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         return cls(np.ascontiguousarray(P[:, :3, 3]), np.ascontiguousarray(P[:, :3, :3]),
-                   np.ascontiguousarray(np.asarray(halves, dtype=np.float64).reshape(-1, 3)))
+                   np.ascontiguousarray(np.asarray(halves, dtype=np.float64).reshape(-1, 3)),
+                   np.zeros(len(P), bool) if fingers is None else np.asarray(fingers, dtype=bool).reshape(-1))
 
-    def hit(self, T_world_tcp: F64, obstacles: Boxes | Cells) -> np.ndarray:
-        """(K,) bool: these boxes (TCP frame) at each TCP pose overlap an obstacle (world frame) or occupied cell."""
+    def hit(self, T_world_tcp: F64, obstacles: Boxes | Cells | Parts, allowed: np.ndarray | None = None) -> np.ndarray:
+        """(K,) bool: these boxes (TCP frame) at each TCP pose overlap an obstacle (world frame), an occupied cell, or
+        a part's surface (`allowed` (K,): the part each pose grasps, which its fingers may touch; -1: none)."""
         T = np.ascontiguousarray(np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4))
+        if isinstance(obstacles, Parts):
+            if not len(self.centers) or not len(obstacles.poses):
+                return np.zeros(len(T), bool)
+            a = np.full(len(T), -1, np.int64) if allowed is None else np.asarray(allowed, dtype=np.int64).reshape(-1)
+            m = obstacles.mesh
+            return _parts_hit(T, self.centers, self.rotations, self.halves, self.fingers, obstacles.poses, a, m.centre,
+                              m.radius, m.lo, m.hi, m.child, m.start, m.stop, m.tris)
         if isinstance(obstacles, Cells):
             if not len(self.centers) or obstacles.grid.size == 0:
                 return np.zeros(len(T), bool)
@@ -246,8 +353,58 @@ def _fill(lo: np.ndarray, n: np.ndarray, shape: np.ndarray) -> tuple[np.ndarray,
     return G, _summed(G)
 
 
+@dataclass(frozen=True)
+class Mesh:
+    """A triangle mesh as a tree of axis-aligned boxes (its own frame): node k spans lo[k]..hi[k] and has children
+    child[k] and child[k] + 1, or is a leaf (child -1) of the triangles tris[start[k]:stop[k]]."""
+
+    lo: F64
+    hi: F64
+    child: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+    tris: F64  # (F, 3, 3) the triangles' vertices, each leaf's together
+    centre: F64  # (3,) and radius: a sphere around every vertex
+    radius: float
+
+    @classmethod
+    def of(cls, vertices: F64, faces: np.ndarray, leaf: int = 8) -> Mesh:
+        """Halve each node's triangles at the median along its longest side until `leaf` or fewer remain."""
+        V = np.asarray(vertices, dtype=np.float64)
+        tri = V[np.asarray(faces, dtype=np.int64).reshape(-1, 3)]
+        n = max(1, 2 * int(np.ceil(len(tri) / max(1, leaf))) * 2)  # nodes: at most twice the leaves
+        lo, hi = np.zeros((n, 3)), np.zeros((n, 3))
+        child, start, stop = np.full(n, -1, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
+        order: list[int] = []
+        used, todo = 1, [(0, np.arange(len(tri)))]
+        while todo:
+            k, idx = todo.pop()
+            pts = tri[idx].reshape(-1, 3)
+            lo[k], hi[k] = pts.min(0), pts.max(0)
+            if len(idx) <= leaf:
+                start[k] = len(order)
+                order.extend(idx.tolist())
+                stop[k] = len(order)
+                continue
+            by = idx[np.argsort(tri[idx].mean(1)[:, int(np.argmax(hi[k] - lo[k]))], kind="stable")]
+            child[k], used = used, used + 2
+            todo += [(child[k], by[: len(by) // 2]), (child[k] + 1, by[len(by) // 2:])]
+        centre = (V.min(0) + V.max(0)) / 2
+        return cls(lo[:used], hi[:used], child[:used], start[:used], stop[:used], tri[order], centre,
+                   float(np.linalg.norm(V - centre, axis=1).max()))
+
+
+@dataclass(frozen=True)
+class Parts:
+    """The part's mesh at each of its poses (P, 4, 4) in the world."""
+
+    mesh: Mesh
+    poses: F64
+
+
 def warm() -> None:
     """Load (or compile, the first time) the kernels now rather than in a plan: ~0.4 s from numba's cache."""
     one = Boxes.of(np.eye(4)[None], np.full((1, 3), 0.01))
     one.hit(np.eye(4)[None], one)
     one.hit(np.eye(4)[None], Cells.from_leaves(np.array([[0.0, 0.0, 0.0, 0.01, 1.0, 0.5]]), 0.01))
+    one.hit(np.eye(4)[None], Parts(Mesh.of(np.eye(3), np.array([[0, 1, 2]])), np.eye(4)[None]), np.array([-1]))

@@ -10,8 +10,8 @@ The scene has three categories of obstacles, and every query names the ones it c
 Two bodies move in it, both pinocchio models: the arm with the gripper at its flange
 (joint configurations), and a free-flying gripper with its approach corridor (TCP poses),
 which screens grasps before any IK is solved (`gripper_batch` does a whole chunk of grasps
-against the static cell, or the voxels, in one compiled call per opening: box_overlap's exact test where the
-gripper's pieces are boxes, else coal's batch). Each body sees each category through its
+against the static cell, the voxels and the targets, one compiled call per category and opening: box_overlap's exact
+test where the gripper's pieces are boxes, else coal's). Each body sees each category through its
 own pinocchio GeometryModel and broad-phase manager (coal's collision objects, checked in
 C++), so a query is one call per category, cheapest first, stopping at the first contact;
 a new scene rebuilds only what changed (target slots are reused and re-placed).
@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickalo.runtime import box_overlap
-from pickalo.runtime.box_overlap import Boxes, Cells
+from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -41,7 +41,7 @@ from pickalo.runtime.ur5e import URDF
 
 CATEGORIES = ("static", "targets", "voxels")
 ALL = frozenset(CATEGORIES)
-BATCHED = ("static", "voxels")  # the categories whose pairs do not depend on the grasp target (CollisionWorld.gripper_batch)
+BATCHED = ("static", "voxels", "targets")  # what CollisionWorld.gripper_batch checks, in this order: the cheapest first
 
 # Kinds of moving pieces.
 LINK, FINGER, BODY, CORRIDOR, HELD = range(5)
@@ -301,6 +301,7 @@ class CollisionWorld:
                               f"{static_clearance}, {carry_clearance}, {part_clearance}")
         self.kin, self.gripper = kin, gripper
         self.part = None if part_mesh is None else coal_mesh(*part_mesh)
+        self._part_tree = None if part_mesh is None else Mesh.of(*part_mesh)  # the same surface for box_overlap
         self.part_vertices = np.zeros((0, 3)) if part_mesh is None else np.asarray(part_mesh[0], dtype=np.float64)
         held = coal.Sphere(1e-3) if part_mesh is None else convex_hull(part_mesh[0])
         self.opening = gripper.stroke_max
@@ -412,6 +413,8 @@ class CollisionWorld:
                 body.views["voxels"] = None if voxels is None else _View(body, "voxels", [("voxels", voxels, pin.SE3.Identity())], np.full(1, -1))
             self._voxels = voxels
         self.static, self.target_poses, self.voxels = list(static), poses, voxels
+        if self._part_tree is not None:
+            self._obstacles["targets"] = Parts(self._part_tree, poses)
         self._held = -1
 
     def set_opening(self, width: float) -> None:
@@ -450,32 +453,44 @@ class CollisionWorld:
         q = pin.SE3ToXYZQUAT(_se3(T_world_tcp))
         return self._free.collides(q, _check(check), self._allowed, -1, len(self.target_poses))
 
-    def gripper_batch(self, T_world_tcp: np.ndarray, widths: np.ndarray, categories: Sequence[str] = BATCHED) -> np.ndarray:
+    def gripper_batch(self, T_world_tcp: np.ndarray, widths: np.ndarray, categories: Sequence[str] = BATCHED,
+                      allowed: np.ndarray | None = None) -> np.ndarray:
         """(K,) int: for (K, 4, 4) TCP poses and (K,) openings, the index in `categories` (of BATCHED: "static", the
-        corridor included, and "voxels", what no grasp target changes) of the first one the free gripper touches, as
-        gripper_collides(T, [category]) says (box_overlap's exact test finds also the overlaps under 0.2 mm that coal's
-        octree reads as free), or -1 for none. Each category is one compiled batch per distinct opening: box_overlap's
-        where the view's pieces are all boxes and keep no margin, else pinocchio's broad-phase manager pool (one per
-        category and scene, its fingers moved to each opening); a pose that touches one is not checked against the
-        next."""
+        corridor included, "voxels" and "targets", `allowed` (K,) the target each pose grasps, -1 none) of the first one
+        the free gripper touches, as gripper_collides(T, [category]) says with allow(allowed[k]) (box_overlap's exact
+        test finds also the overlaps under 0.2 mm that coal's octree reads as free), or -1 for none. A pose that
+        touches one is not checked against the next. Each category is one compiled batch per distinct opening:
+        box_overlap's where the view's pieces are all boxes and keep no margin, else coal's, pinocchio's broad-phase
+        manager pool (one per category and scene, its fingers moved to each opening) for the static cell and the
+        voxels, and a query per pose for the targets (whose pairs depend on the grasp target)."""
         if not set(categories) <= set(BATCHED):
-            raise InputError(f"only {BATCHED} are checked in batches, not {sorted(set(categories) - set(BATCHED))}: "
-                             "a target's pairs depend on the grasp")
+            raise InputError(f"only {BATCHED} are checked in batches, not {sorted(set(categories) - set(BATCHED))}")
         T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
         widths = np.asarray(widths, dtype=np.float64).reshape(-1)
         if len(widths) != len(T):
             raise InputError(f"gripper_batch needs one opening per pose: {len(T)} poses, {len(widths)} openings")
+        grasped = np.full(len(T), -1, np.int64) if allowed is None else np.asarray(allowed, dtype=np.int64).reshape(-1)
+        if len(grasped) != len(T):
+            raise InputError(f"gripper_batch needs one allowed target per pose: {len(T)} poses, {len(grasped)} given")
         out = np.full(len(T), -1)
         q = None  # the poses as pinocchio configurations, made if coal is asked
         for i, category in enumerate(categories):
             v = self._free.views[category]
-            if v is None:
+            if v is None or (category == "targets" and not len(self.target_poses)):
                 continue
             pool, opening = self._pools.get(category, (None, None))
             for w in np.unique(widths[out < 0]):
                 idx = np.flatnonzero((out < 0) & (widths == w))
                 if (pieces := self._pieces_as_boxes(category, float(w))) is not None:
-                    out[idx[pieces.hit(T[idx], self._obstacles[category])]] = i
+                    out[idx[pieces.hit(T[idx], self._obstacles[category], grasped[idx])]] = i
+                    continue
+                if category == "targets":  # coal, one pose at a time: which pairs count depends on the grasp target
+                    self.set_opening(float(w))
+                    for k in idx.tolist():
+                        self.allow(None if grasped[k] < 0 else int(grasped[k]))
+                        if self.gripper_collides(T[k], ("targets",)):
+                            out[k] = i
+                    self.allow(None)
                     continue
                 if w != opening:
                     self.set_opening(float(w))
@@ -497,15 +512,19 @@ class CollisionWorld:
 
     def _pieces_as_boxes(self, category: str, opening: float) -> Boxes | None:
         """The free gripper's pieces in the category's view, opened to `opening`, as boxes in the TCP frame: where all
-        are boxes and no pair keeps a margin, box_overlap decides the batch exactly (~15x faster than coal for part B's
-        static cell, ~4x for its voxels); else None, and coal does."""
+        are boxes and no pair keeps a margin (and, against the targets, the world has the part's mesh), box_overlap decides
+        the batch exactly (~15x faster than coal for part B's static cell, ~4x for its voxels); else None, and coal
+        does."""
         key = (category, opening)
         if key not in self._box_pieces:
             v = self._free.views[category]
             pieces = [p for gid, p in self._free_pieces if gid in v.index]
             boxes = not v.margins and all(isinstance(p.geometry, coal.Box) for p in pieces)
+            if category == "targets":  # and the part's surface as box_overlap's tree
+                boxes &= self._part_tree is not None
             self._box_pieces[key] = Boxes.of(np.array([p.pose(opening) for p in pieces]),
-                                             np.array([p.geometry.halfSide for p in pieces])) if boxes else None
+                                             np.array([p.geometry.halfSide for p in pieces]),
+                                             np.array([p.side != 0 for p in pieces])) if boxes else None
         return self._box_pieces[key]
 
     def robot_contacts(self, q: np.ndarray, check: Iterable[str] = ALL) -> list[tuple[str, str]]:

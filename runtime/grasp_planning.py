@@ -15,7 +15,7 @@ Only the best `top_fraction` of the ranked list is tried, best first (with `shal
 the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones; the grasps of
 targets less confident than `doubtful_below` after every other one too). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
-corridor against the static cell; screened in batches, as are the voxels), IK of the grasp, the arm at the
+corridor against the static cell; a chunk of candidates at a time, CollisionWorld.gripper_batch), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
 `motion.relaxed` categories not checked): the straight approach, closing, the straight lift
 until the part clears the rim, a free motion to the place pose carrying the part (played blended with the lift,
@@ -50,7 +50,6 @@ from pickalo.runtime.scene import Scene
 from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
-_UNSCREENED = ALL - frozenset(BATCHED)  # what is left to check once the batches have screened a candidate
 STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s static batch ...
 GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... its voxel batch and stage1's own check (in plan(): targets)
 _BATCH_REASONS = tuple(STATIC_BLOCKED if c == "static" else GRIPPER_BLOCKED for c in BATCHED)  # plan()'s failures
@@ -352,7 +351,7 @@ class GraspPlanner:
                 # The gripper against the static cell for the whole chunk in one batch, then against the voxels.
                 P_, M_ = np.divmod(chunk, M)
                 T = targets.poses[P_] @ self.candidates.T_obj_tcp[M_]
-                blocked = self.world.gripper_batch(T, self.openings[M_], BATCHED)  # index in BATCHED, -1: neither
+                blocked = self.world.gripper_batch(T, self.openings[M_], BATCHED, P_)  # index in BATCHED, -1: none
                 stats.t_stage1 += time.perf_counter() - t1
                 done = 0  # the chunk's candidates accounted for
                 for j in [*np.flatnonzero(blocked < 0).tolist(), len(chunk)]:  # each one the batches let through, then the end
@@ -426,13 +425,13 @@ class GraspPlanner:
 
     def stage1(self, targets: Targets, p: int, m: int, q_seed: F64, screened: bool = False) -> tuple[F64, F64] | str:
         """(q_pregrasp, q_grasp), or why the candidate fails static validation (`screened`: the
-        gripper is known clear of the static cell and the voxels)."""
+        gripper alone is known clear, by gripper_batch)."""
         T = self.grasp_pose(targets, p, m)
         w = self.world
         w.allow(p)
         w.hold(None)
         w.set_opening(self.opening(m))
-        if w.gripper_collides(T, _UNSCREENED if screened else ALL):
+        if not screened and w.gripper_collides(T, ALL):
             return GRIPPER_BLOCKED
         q_grasp = self.kin.ik(T, q_seed)
         if q_grasp is None:

@@ -9,13 +9,13 @@ import pytest
 import trimesh
 from omegaconf import OmegaConf
 
-from pickalo.runtime.box_overlap import Boxes, Cells
+from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts
 from pickalo.runtime.collision import CollisionWorld, octree
 from pickalo.runtime.config import RECIPES
 from pickalo.runtime.geometry import axis_angle, transform
-from pickalo.runtime.gripper import Gripper, coal_transform
+from pickalo.runtime.gripper import Gripper, coal_mesh, coal_transform
 
-from planning_cell import make_cell
+from planning_cell import make_cell, part_mesh
 
 
 def depth(ca, Ra, ha, cb, Rb, hb) -> np.ndarray:
@@ -93,8 +93,33 @@ def test_boxes_meet_the_occupied_cells_exactly_and_coal_misses_only_grazes():
     assert 100 < hits < 500 and grazes < 10
 
 
-def test_a_gripper_with_a_cad_finger_is_screened_by_coal(tmp_path):
-    """Only boxes go through box_overlap: with a finger mesh the batches are coal's, and still the single queries'."""
+def test_boxes_meet_a_parts_surface_as_coal_says_and_fingers_may_touch_the_grasped_one():
+    """A concave part (a ring) at five poses, boxes of every size around them: box_overlap's triangle tree agrees with
+    coal's mesh on every box, a finger box skipping the part it grasps; both test the surface, so a box wholly
+    inside the part's material meets nothing."""
+    ring = trimesh.creation.annulus(r_min=0.012, r_max=0.025, height=0.02)
+    tree, bvh = Mesh.of(ring.vertices, ring.faces, leaf=4), coal_mesh(ring.vertices, ring.faces)
+    rng = np.random.default_rng(7)
+    poses = np.stack([random_pose(rng, 0.04) for _ in range(5)])
+    parts = Parts(tree, poses)
+    n, hits = 1500, 0
+    for _ in range(n):
+        h, T = rng.uniform(0.001, 0.02, 3), random_pose(rng, 0.07)
+        finger, allowed = bool(rng.integers(0, 2)), int(rng.integers(-1, 5))
+        got = Boxes.of(np.eye(4)[None], h[None], np.array([finger])).hit(T[None], parts, np.array([allowed]))[0]
+        want = any(coal.collide(coal.Box(*(2 * h)), coal_transform(T), bvh, coal_transform(P), coal.CollisionRequest(),
+                                coal.CollisionResult()) > 0 for j, P in enumerate(poses) if not (finger and j == allowed))
+        assert got == want
+        hits += got
+    assert 0.1 * n < hits < 0.6 * n
+    inside = poses[0] @ transform(t=(0.0185, 0.0, 0.0))  # in the ring's wall, 6 mm from each face
+    assert not Boxes.of(np.eye(4)[None], np.full((1, 3), 0.002)).hit(inside[None], parts)[0]
+    assert Boxes.of(np.eye(4)[None], np.full((1, 3), 0.008)).hit(inside[None], parts)[0]
+
+
+def test_the_batches_give_the_single_queries_verdicts_by_coal_for_a_cad_finger_and_by_box_overlap_for_boxes(tmp_path):
+    """Only boxes go through box_overlap: with a finger mesh the batches are coal's. Either way they give the single
+    queries' verdicts, the targets' with each pose's grasp target allowed between the fingers."""
     cell = make_cell()
     base = Gripper.load("robotiq_2f85")
     boxes = [b for b in base.finger_boxes(0.0) if b.name.endswith("right")]
@@ -102,19 +127,28 @@ def test_a_gripper_with_a_cad_finger_is_screened_by_coal(tmp_path):
     cfg = OmegaConf.load(RECIPES / "gripper" / "robotiq_2f85.yaml")
     cfg.meshes.finger = "finger.stl"
     cad = Gripper.from_recipe(cfg, root=tmp_path)
-    w = CollisionWorld(cell.kin, cad, None, 0.05, cell.home)
+    mesh = part_mesh()
     rng = np.random.default_rng(6)
     down = np.diag([1.0, -1.0, -1.0])
     heap = rng.uniform((-0.25, -0.15, 0.0), (0.25, 0.15, 0.04), (2000, 3))
-    w.set_scene(cell.static, None, octree((cell.T_world_bin[:3, :3] @ heap.T).T + cell.T_world_bin[:3, 3], 0.005))
-    assert w._pieces_as_boxes("voxels", 0.04) is None and w._pieces_as_boxes("static", 0.04) is None
+    voxels = octree((cell.T_world_bin[:3, :3] @ heap.T).T + cell.T_world_bin[:3, 3], 0.005)
+    parts = np.stack([cell.T_world_bin @ transform(t=(x, y, 0.08)) for x in (-0.2, 0.0, 0.2) for y in (-0.1, 0.1)])
     Ts = np.stack([cell.T_world_bin @ transform(axis_angle(rng.normal(size=3), rng.uniform(0, 0.8)) @ down,
-                                                rng.uniform((-0.3, -0.2, 0.02), (0.3, 0.2, 0.12))) for _ in range(150)])
-    got = w.gripper_batch(Ts, np.full(len(Ts), 0.04))
-    w.set_opening(0.04)
-    want = [0 if w.gripper_collides(T, ["static"]) else 1 if w.gripper_collides(T, ["voxels"]) else -1 for T in Ts]
-    assert len(set(want)) == 3
-    np.testing.assert_array_equal(got, want)
+                                                rng.uniform((-0.3, -0.2, 0.02), (0.3, 0.2, 0.14))) for _ in range(200)])
+    allowed = rng.integers(-1, len(parts), len(Ts))
+    for gripper, coal_only in ((cad, True), (cell.gripper, False)):
+        w = CollisionWorld(cell.kin, gripper, (mesh.vertices, mesh.faces), 0.05, cell.home)
+        w.set_scene(cell.static, parts, voxels)
+        assert all((w._pieces_as_boxes(c, 0.04) is None) == coal_only for c in ("static", "voxels", "targets"))
+        got = w.gripper_batch(Ts, np.full(len(Ts), 0.04), allowed=allowed)
+        w.set_opening(0.04)
+        want = []
+        for T, a in zip(Ts, allowed):
+            w.allow(None if a < 0 else int(a))
+            want.append(next((i for i, c in enumerate(("static", "voxels", "targets")) if w.gripper_collides(T, [c])), -1))
+        w.allow(None)
+        assert len(set(want)) == 4, gripper.name  # every outcome
+        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("clearance", [0.0, 0.002])

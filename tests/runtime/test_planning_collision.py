@@ -172,7 +172,7 @@ def test_the_batched_voxel_screen_agrees_with_single_queries(cell):
         np.testing.assert_array_equal(w.gripper_batch(np.stack(Ts), np.array(widths), ("voxels",)) == 0,
                                       [w.set_opening(x) or w.gripper_collides(T, ["voxels"]) for T, x in zip(Ts, widths)])
     with pytest.raises(InputError, match="only .* in batches"):
-        w.gripper_batch(np.stack(Ts), np.array(widths), ("targets",))
+        w.gripper_batch(np.stack(Ts), np.array(widths), ("bin",))
     with pytest.raises(InputError, match="one opening per pose"):
         w.gripper_batch(np.stack(Ts), np.array(widths[:-1]))
 
