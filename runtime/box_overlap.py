@@ -223,11 +223,17 @@ def _triangle_meets_box(V: F64, c: F64, R: F64, h: F64, u: F64) -> bool:
 def _box_meets_mesh(c: F64, R: F64, h: F64, lo: F64, hi: F64, child: np.ndarray, start: np.ndarray, stop: np.ndarray,
                     tris: F64, stack: np.ndarray, cb: F64, hb: F64, I: F64, Rs: F64, As: F64, ts: F64, u: F64) -> bool:
     """Whether the box (in the mesh's frame) meets a triangle of the mesh's tree (Mesh)."""
+    e0 = abs(R[0, 0]) * h[0] + abs(R[0, 1]) * h[1] + abs(R[0, 2]) * h[2]  # the box's bounding box, the mesh's axes
+    e1 = abs(R[1, 0]) * h[0] + abs(R[1, 1]) * h[1] + abs(R[1, 2]) * h[2]
+    e2 = abs(R[2, 0]) * h[0] + abs(R[2, 1]) * h[1] + abs(R[2, 2]) * h[2]
     stack[0] = 0
     n = 1
     while n:
         n -= 1
         k = stack[n]
+        if (lo[k, 0] > c[0] + e0 or hi[k, 0] < c[0] - e0 or lo[k, 1] > c[1] + e1 or hi[k, 1] < c[1] - e1
+                or lo[k, 2] > c[2] + e2 or hi[k, 2] < c[2] - e2):
+            continue
         for a in range(3):
             cb[a], hb[a] = (lo[k, a] + hi[k, a]) / 2, (hi[k, a] - lo[k, a]) / 2
         if not _overlap(c, R, h, cb, I, hb, Rs, As, ts):
@@ -247,8 +253,8 @@ def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64
                radius: float, lo: F64, hi: F64, child: np.ndarray, start: np.ndarray, stop: np.ndarray, tris: F64
                ) -> np.ndarray:
     """(K,) bool: the pieces at each TCP pose against the part's surface at every pose, the fingers not against the
-    pose allowed[k] (the part they grasp)."""
-    K, P = T.shape[0], poses.shape[0]
+    pose allowed[k] (the part they grasp). The parts near the whole gripper are found first (bounding spheres)."""
+    K, P, n = T.shape[0], poses.shape[0], pc.shape[0]
     out = np.zeros(K, np.bool_)
     c, R, cl, Rl = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
     stack = np.empty(2 * lo.shape[0] + 2, np.int64)
@@ -258,15 +264,31 @@ def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64
     for j in range(P):
         for a in range(3):
             world_c[j, a] = poses[j, a, 0] * centre[0] + poses[j, a, 1] * centre[1] + poses[j, a, 2] * centre[2] + poses[j, a, 3]
+    pr = np.sqrt((ph * ph).sum(1))  # each piece's bounding sphere about its centre ...
+    g = np.zeros(3)  # ... and the gripper's, about the mean of their centres
+    for i in range(n):
+        g += pc[i] / n
+    gr = 0.0
+    for i in range(n):
+        gr = max(gr, np.sqrt(((pc[i] - g) ** 2).sum()) + pr[i])
+    near = np.empty(P, np.int64)
     for k in range(K):
-        for i in range(pc.shape[0]):
+        m = 0
+        for a in range(3):
+            c[a] = T[k, a, 0] * g[0] + T[k, a, 1] * g[1] + T[k, a, 2] * g[2] + T[k, a, 3]
+        for j in range(P):
+            d0, d1, d2 = c[0] - world_c[j, 0], c[1] - world_c[j, 1], c[2] - world_c[j, 2]
+            if d0 * d0 + d1 * d1 + d2 * d2 <= (gr + radius) ** 2:
+                near[m] = j
+                m += 1
+        for i in range(n):
             _place(T, k, pc[i], pR[i], c, R)
-            reach = radius + np.sqrt(ph[i, 0] ** 2 + ph[i, 1] ** 2 + ph[i, 2] ** 2)
-            for j in range(P):
+            for jj in range(m):
+                j = near[jj]
                 if finger[i] and j == allowed[k]:
                     continue
                 d0, d1, d2 = c[0] - world_c[j, 0], c[1] - world_c[j, 1], c[2] - world_c[j, 2]
-                if d0 * d0 + d1 * d1 + d2 * d2 > reach * reach:
+                if d0 * d0 + d1 * d1 + d2 * d2 > (pr[i] + radius) ** 2:
                     continue
                 for a in range(3):  # the piece in the part's frame
                     cl[a] = (poses[j, 0, a] * (c[0] - poses[j, 0, 3]) + poses[j, 1, a] * (c[1] - poses[j, 1, 3])

@@ -41,7 +41,8 @@ from pickalo.runtime.ur5e import URDF
 
 CATEGORIES = ("static", "targets", "voxels")
 ALL = frozenset(CATEGORIES)
-BATCHED = ("static", "voxels", "targets")  # what CollisionWorld.gripper_batch checks, in this order: the cheapest first
+BATCHED = ("static", "targets", "voxels")  # what CollisionWorld.gripper_batch checks, in this order: the static cell is the
+#   cheapest, and the targets block most grasps the voxels would (on s27_new30's scenes the voxel batch 12 -> 2 ms a plan)
 
 # Kinds of moving pieces.
 LINK, FINGER, BODY, CORRIDOR, HELD = range(5)

@@ -10,7 +10,7 @@ import trimesh
 from omegaconf import OmegaConf
 
 from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts
-from pickalo.runtime.collision import CollisionWorld, octree
+from pickalo.runtime.collision import BATCHED, CollisionWorld, octree
 from pickalo.runtime.config import RECIPES
 from pickalo.runtime.geometry import axis_angle, transform
 from pickalo.runtime.gripper import Gripper, coal_mesh, coal_transform
@@ -145,7 +145,7 @@ def test_the_batches_give_the_single_queries_verdicts_by_coal_for_a_cad_finger_a
         want = []
         for T, a in zip(Ts, allowed):
             w.allow(None if a < 0 else int(a))
-            want.append(next((i for i, c in enumerate(("static", "voxels", "targets")) if w.gripper_collides(T, [c])), -1))
+            want.append(next((i for i, c in enumerate(BATCHED) if w.gripper_collides(T, [c])), -1))
         w.allow(None)
         assert len(set(want)) == 4, gripper.name  # every outcome
         np.testing.assert_array_equal(got, want)

@@ -162,7 +162,7 @@ def test_the_batched_voxel_screen_agrees_with_single_queries(cell):
             R = axis_angle(rng.normal(size=3), rng.uniform(0, 0.8)) @ down
             Ts.append(cell.T_world_bin @ transform(R, rng.uniform((-0.3, -0.2, 0.02), (0.3, 0.2, 0.12))))
             widths.append(rng.choice([0.02, 0.04, 0.085]))
-        got = w.gripper_batch(np.stack(Ts), np.array(widths))
+        got = w.gripper_batch(np.stack(Ts), np.array(widths), ("static", "voxels"))
         want = []
         for T, width in zip(Ts, widths):
             w.set_opening(width)
@@ -251,7 +251,7 @@ def test_the_gripper_keeps_the_part_clearance_from_targets_and_voxels(cell):
         centre = (T @ np.array([outer + gap + size / 2, 0.0, 0.0, 1.0]))[:3]
         w.set_scene(cell.static, None, octree(centre[None], size))
         assert (w.gripper_collides(T, ["voxels"]), w.robot_collides(q, ["voxels"])) == (hits, hits), gap
-        assert w.gripper_batch(T[None], np.array([opening]))[0] == (1 if hits else -1), gap  # the batch keeps it too
+        assert w.gripper_batch(T[None], np.array([opening]), ("voxels",))[0] == (0 if hits else -1), gap  # the batch keeps it
     with pytest.raises(ConfigError, match="part_clearance"):
         CollisionWorld(cell.kin, cell.gripper, part_clearance=-0.001)
 
