@@ -59,10 +59,10 @@ def _place(T: F64, k: int, c: F64, Rl: F64, out_c: F64, out_R: F64) -> None:
 
 
 @njit(cache=True)
-def _boxes_hit(T: F64, pc: F64, pR: F64, ph: F64, oc: F64, oR: F64, oh: F64) -> np.ndarray:
-    """(K,) bool: the pieces (centres, rotations, half sizes in the TCP frame) at each TCP pose T (K, 4, 4) against
-    the obstacles (world frame)."""
-    K, n, m = T.shape[0], pc.shape[0], oc.shape[0]
+def _boxes_hit(T: F64, wi: np.ndarray, pc: F64, pR: F64, ph: F64, oc: F64, oR: F64, oh: F64) -> np.ndarray:
+    """(K,) bool: the pieces (centres (O, N, 3) and rotations (O, N, 3, 3) at each opening, half sizes (N, 3), TCP
+    frame) at each TCP pose T (K, 4, 4), opened as wi (K,) says, against the obstacles (world frame)."""
+    K, n, m = T.shape[0], ph.shape[0], oc.shape[0]
     oe = np.empty((m, 3))  # the obstacles' bounding half sizes, world axes
     for j in range(m):
         for a in range(3):
@@ -72,7 +72,7 @@ def _boxes_hit(T: F64, pc: F64, pR: F64, ph: F64, oc: F64, oR: F64, oh: F64) -> 
     Rs, As, ts = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     for k in range(K):
         for i in range(n):
-            _place(T, k, pc[i], pR[i], c, R)
+            _place(T, k, pc[wi[k], i], pR[wi[k], i], c, R)
             for a in range(3):
                 e[a] = abs(R[a, 0]) * ph[i, 0] + abs(R[a, 1]) * ph[i, 1] + abs(R[a, 2]) * ph[i, 2]
             for j in range(m):
@@ -175,13 +175,14 @@ def _box_meets_cells(c: F64, R: F64, h: F64, G: np.ndarray, S: np.ndarray, origi
 
 
 @njit(cache=True)
-def _cells_hit(T: F64, pc: F64, pR: F64, ph: F64, G: np.ndarray, S: np.ndarray, origin: F64, res: float) -> np.ndarray:
+def _cells_hit(T: F64, wi: np.ndarray, pc: F64, pR: F64, ph: F64, G: np.ndarray, S: np.ndarray, origin: F64,
+               res: float) -> np.ndarray:
     """(K,) bool: the pieces at each TCP pose against the occupied cells."""
     out = np.zeros(T.shape[0], np.bool_)
     c, R = np.empty(3), np.empty((3, 3))
     for k in range(T.shape[0]):
-        for i in range(pc.shape[0]):
-            _place(T, k, pc[i], pR[i], c, R)
+        for i in range(ph.shape[0]):
+            _place(T, k, pc[wi[k], i], pR[wi[k], i], c, R)
             if _box_meets_cells(c, R, ph[i], G, S, origin, res):
                 out[k] = True
                 break
@@ -249,12 +250,12 @@ def _box_meets_mesh(c: F64, R: F64, h: F64, lo: F64, hi: F64, child: np.ndarray,
 
 
 @njit(cache=True)
-def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64, allowed: np.ndarray, centre: F64,
+def _parts_hit(T: F64, wi: np.ndarray, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64, allowed: np.ndarray, centre: F64,
                radius: float, lo: F64, hi: F64, child: np.ndarray, start: np.ndarray, stop: np.ndarray, tris: F64
                ) -> np.ndarray:
     """(K,) bool: the pieces at each TCP pose against the part's surface at every pose, the fingers not against the
     pose allowed[k] (the part they grasp). The parts near the whole gripper are found first (bounding spheres)."""
-    K, P, n = T.shape[0], poses.shape[0], pc.shape[0]
+    K, P, n, O = T.shape[0], poses.shape[0], ph.shape[0], pc.shape[0]
     out = np.zeros(K, np.bool_)
     c, R, cl, Rl = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
     stack = np.empty(2 * lo.shape[0] + 2, np.int64)
@@ -265,24 +266,24 @@ def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64
         for a in range(3):
             world_c[j, a] = poses[j, a, 0] * centre[0] + poses[j, a, 1] * centre[1] + poses[j, a, 2] * centre[2] + poses[j, a, 3]
     pr = np.sqrt((ph * ph).sum(1))  # each piece's bounding sphere about its centre ...
-    g = np.zeros(3)  # ... and the gripper's, about the mean of their centres
-    for i in range(n):
-        g += pc[i] / n
-    gr = 0.0
-    for i in range(n):
-        gr = max(gr, np.sqrt(((pc[i] - g) ** 2).sum()) + pr[i])
+    g, gr = np.zeros((O, 3)), np.zeros(O)  # ... and the gripper's at each opening, about the mean of their centres
+    for o in range(O):
+        for i in range(n):
+            g[o] += pc[o, i] / n
+        for i in range(n):
+            gr[o] = max(gr[o], np.sqrt(((pc[o, i] - g[o]) ** 2).sum()) + pr[i])
     near = np.empty(P, np.int64)
     for k in range(K):
-        m = 0
+        m, o = 0, wi[k]
         for a in range(3):
-            c[a] = T[k, a, 0] * g[0] + T[k, a, 1] * g[1] + T[k, a, 2] * g[2] + T[k, a, 3]
+            c[a] = T[k, a, 0] * g[o, 0] + T[k, a, 1] * g[o, 1] + T[k, a, 2] * g[o, 2] + T[k, a, 3]
         for j in range(P):
             d0, d1, d2 = c[0] - world_c[j, 0], c[1] - world_c[j, 1], c[2] - world_c[j, 2]
-            if d0 * d0 + d1 * d1 + d2 * d2 <= (gr + radius) ** 2:
+            if d0 * d0 + d1 * d1 + d2 * d2 <= (gr[o] + radius) ** 2:
                 near[m] = j
                 m += 1
         for i in range(n):
-            _place(T, k, pc[i], pR[i], c, R)
+            _place(T, k, pc[o, i], pR[o, i], c, R)
             for jj in range(m):
                 j = near[jj]
                 if finger[i] and j == allowed[k]:
@@ -305,8 +306,24 @@ def _parts_hit(T: F64, pc: F64, pR: F64, ph: F64, finger: np.ndarray, poses: F64
 
 @dataclass(frozen=True)
 class Boxes:
-    """Oriented boxes: centres (N, 3), rotations (N, 3, 3) whose columns are the box axes, half sizes (N, 3); of a
-    gripper, which are fingers (N,) bool: they may touch the part they grasp."""
+    """Oriented boxes (obstacles, world frame): centres (M, 3), rotations (M, 3, 3) whose columns are the box axes,
+    half sizes (M, 3)."""
+
+    centers: F64
+    rotations: F64
+    halves: F64
+
+    @classmethod
+    def of(cls, poses: F64, halves: F64) -> Boxes:
+        P = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+        return cls(np.ascontiguousarray(P[:, :3, 3]), np.ascontiguousarray(P[:, :3, :3]),
+                   np.ascontiguousarray(np.asarray(halves, dtype=np.float64).reshape(-1, 3)))
+
+
+@dataclass(frozen=True)
+class Pieces:
+    """A gripper's boxes at each of its openings: centres (O, N, 3) and rotations (O, N, 3, 3) in the TCP frame (the
+    fingers slide), half sizes (N, 3); which are fingers (N,) bool: they may touch the part they grasp."""
 
     centers: F64
     rotations: F64
@@ -314,32 +331,37 @@ class Boxes:
     fingers: np.ndarray
 
     @classmethod
-    def of(cls, poses: F64, halves: F64, fingers: np.ndarray | None = None) -> Boxes:
-        P = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
-        return cls(np.ascontiguousarray(P[:, :3, 3]), np.ascontiguousarray(P[:, :3, :3]),
-                   np.ascontiguousarray(np.asarray(halves, dtype=np.float64).reshape(-1, 3)),
-                   np.zeros(len(P), bool) if fingers is None else np.asarray(fingers, dtype=bool).reshape(-1))
+    def of(cls, poses: F64, halves: F64, fingers: np.ndarray | None = None) -> Pieces:
+        """`poses` (O, N, 4, 4): piece n's pose at opening o."""
+        h = np.ascontiguousarray(np.asarray(halves, dtype=np.float64).reshape(-1, 3))
+        P = np.asarray(poses, dtype=np.float64).reshape(-1, len(h), 4, 4)
+        return cls(np.ascontiguousarray(P[:, :, :3, 3]), np.ascontiguousarray(P[:, :, :3, :3]), h,
+                   np.zeros(len(h), bool) if fingers is None else np.asarray(fingers, dtype=bool).reshape(-1))
 
-    def hit(self, T_world_tcp: F64, obstacles: Boxes | Cells | Parts, allowed: np.ndarray | None = None) -> np.ndarray:
-        """(K,) bool: these boxes (TCP frame) at each TCP pose overlap an obstacle (world frame), an occupied cell, or
-        a part's surface (`allowed` (K,): the part each pose grasps, which its fingers may touch; -1: none)."""
+    def hit(self, T_world_tcp: F64, obstacles: Boxes | Cells | Parts, opening: np.ndarray | None = None,
+            allowed: np.ndarray | None = None) -> np.ndarray:
+        """(K,) bool: these boxes at each TCP pose, opened as `opening` (K,) says (an index into the openings; default
+        the first), overlap an obstacle, an occupied cell, or a part's surface (`allowed` (K,): the part each pose
+        grasps, which its fingers may touch; -1: none)."""
         T = np.ascontiguousarray(np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4))
+        wi = np.zeros(len(T), np.int64) if opening is None else np.asarray(opening, dtype=np.int64).reshape(-1)
+        c, R, h = self.centers, self.rotations, self.halves
+        if not len(h) or not len(T):
+            return np.zeros(len(T), bool)
         if isinstance(obstacles, Parts):
-            if not len(self.centers) or not len(obstacles.poses):
+            if not len(obstacles.poses):
                 return np.zeros(len(T), bool)
             a = np.full(len(T), -1, np.int64) if allowed is None else np.asarray(allowed, dtype=np.int64).reshape(-1)
             m = obstacles.mesh
-            return _parts_hit(T, self.centers, self.rotations, self.halves, self.fingers, obstacles.poses, a, m.centre,
-                              m.radius, m.lo, m.hi, m.child, m.start, m.stop, m.tris)
+            return _parts_hit(T, wi, c, R, h, self.fingers, obstacles.poses, a, m.centre, m.radius, m.lo, m.hi, m.child,
+                              m.start, m.stop, m.tris)
         if isinstance(obstacles, Cells):
-            if not len(self.centers) or obstacles.grid.size == 0:
+            if obstacles.grid.size == 0:
                 return np.zeros(len(T), bool)
-            return _cells_hit(T, self.centers, self.rotations, self.halves, obstacles.grid, obstacles.summed,
-                              obstacles.origin, obstacles.resolution)
-        if not len(self.centers) or not len(obstacles.centers):
+            return _cells_hit(T, wi, c, R, h, obstacles.grid, obstacles.summed, obstacles.origin, obstacles.resolution)
+        if not len(obstacles.centers):
             return np.zeros(len(T), bool)
-        return _boxes_hit(T, self.centers, self.rotations, self.halves, obstacles.centers, obstacles.rotations,
-                          obstacles.halves)
+        return _boxes_hit(T, wi, c, R, h, obstacles.centers, obstacles.rotations, obstacles.halves)
 
 
 @dataclass(frozen=True)
@@ -426,7 +448,7 @@ class Parts:
 
 def warm() -> None:
     """Load (or compile, the first time) the kernels now rather than in a plan: ~0.4 s from numba's cache."""
-    one = Boxes.of(np.eye(4)[None], np.full((1, 3), 0.01))
-    one.hit(np.eye(4)[None], one)
+    one, box = Pieces.of(np.eye(4)[None, None], np.full((1, 3), 0.01)), Boxes.of(np.eye(4)[None], np.full((1, 3), 0.01))
+    one.hit(np.eye(4)[None], box)
     one.hit(np.eye(4)[None], Cells.from_leaves(np.array([[0.0, 0.0, 0.0, 0.01, 1.0, 0.5]]), 0.01))
-    one.hit(np.eye(4)[None], Parts(Mesh.of(np.eye(3), np.array([[0, 1, 2]])), np.eye(4)[None]), np.array([-1]))
+    one.hit(np.eye(4)[None], Parts(Mesh.of(np.eye(3), np.array([[0, 1, 2]])), np.eye(4)[None]), allowed=np.array([-1]))

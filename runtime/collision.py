@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickalo.runtime import box_overlap
-from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts
+from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts, Pieces
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -347,7 +347,8 @@ class CollisionWorld:
         self._free.part_clearance = float(part_clearance)
         self._static_key: tuple | None = None
         self._pools: dict[str, tuple[object, float]] = {}  # category -> (batch manager of the free gripper's view, its opening)
-        self._box_pieces: dict[tuple[str, float], Boxes | None] = {}  # (category, opening) -> the view's pieces as boxes
+        self._box_pieces: dict[tuple[str, tuple[float, ...]], Pieces | None] = {}  # (category, openings) -> the view's
+        #   pieces as boxes at those openings
         self._obstacles: dict[str, Boxes | Cells] = {}  # category -> the scene's as boxes or cells (box_overlap)
         box_overlap.warm()
         self._capacity = 0  # target slots in the views
@@ -475,16 +476,18 @@ class CollisionWorld:
             raise InputError(f"gripper_batch needs one allowed target per pose: {len(T)} poses, {len(grasped)} given")
         out = np.full(len(T), -1)
         q = None  # the poses as pinocchio configurations, made if coal is asked
+        openings, which = np.unique(widths, return_inverse=True)
         for i, category in enumerate(categories):
             v = self._free.views[category]
-            if v is None or (category == "targets" and not len(self.target_poses)):
+            todo = np.flatnonzero(out < 0)
+            if v is None or not len(todo) or (category == "targets" and not len(self.target_poses)):
+                continue
+            if (pieces := self._pieces_as_boxes(category, tuple(openings.tolist()))) is not None:
+                out[todo[pieces.hit(T[todo], self._obstacles[category], which[todo], grasped[todo])]] = i
                 continue
             pool, opening = self._pools.get(category, (None, None))
-            for w in np.unique(widths[out < 0]):
+            for w in np.unique(widths[todo]):
                 idx = np.flatnonzero((out < 0) & (widths == w))
-                if (pieces := self._pieces_as_boxes(category, float(w))) is not None:
-                    out[idx[pieces.hit(T[idx], self._obstacles[category], grasped[idx])]] = i
-                    continue
                 if category == "targets":  # coal, one pose at a time: which pairs count depends on the grasp target
                     self.set_opening(float(w))
                     for k in idx.tolist():
@@ -511,21 +514,21 @@ class CollisionWorld:
             self._pools[category] = (pool, opening)
         return out
 
-    def _pieces_as_boxes(self, category: str, opening: float) -> Boxes | None:
-        """The free gripper's pieces in the category's view, opened to `opening`, as boxes in the TCP frame: where all
+    def _pieces_as_boxes(self, category: str, openings: tuple[float, ...]) -> Pieces | None:
+        """The free gripper's pieces in the category's view at each of `openings`, as boxes in the TCP frame: where all
         are boxes and no pair keeps a margin (and, against the targets, the world has the part's mesh), box_overlap decides
         the batch exactly (~15x faster than coal for part B's static cell, ~4x for its voxels); else None, and coal
         does."""
-        key = (category, opening)
+        key = (category, openings)
         if key not in self._box_pieces:
             v = self._free.views[category]
             pieces = [p for gid, p in self._free_pieces if gid in v.index]
             boxes = not v.margins and all(isinstance(p.geometry, coal.Box) for p in pieces)
             if category == "targets":  # and the part's surface as box_overlap's tree
                 boxes &= self._part_tree is not None
-            self._box_pieces[key] = Boxes.of(np.array([p.pose(opening) for p in pieces]),
-                                             np.array([p.geometry.halfSide for p in pieces]),
-                                             np.array([p.side != 0 for p in pieces])) if boxes else None
+            self._box_pieces[key] = Pieces.of(np.array([[p.pose(w) for p in pieces] for w in openings]),
+                                              np.array([p.geometry.halfSide for p in pieces]),
+                                              np.array([p.side != 0 for p in pieces])) if boxes else None
         return self._box_pieces[key]
 
     def robot_contacts(self, q: np.ndarray, check: Iterable[str] = ALL) -> list[tuple[str, str]]:

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from omegaconf import OmegaConf
 
-from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts
+from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts, Pieces
 from pickalo.runtime.collision import BATCHED, CollisionWorld, octree
 from pickalo.runtime.config import RECIPES
 from pickalo.runtime.geometry import axis_angle, transform
@@ -39,7 +39,7 @@ def test_two_boxes_overlap_as_the_separating_axes_and_coal_say():
     for _ in range(n):
         Ta, Tb = random_pose(rng, 0.05), random_pose(rng, 0.05)
         ha, hb = rng.uniform(0.002, 0.04, 3), rng.uniform(0.002, 0.04, 3)
-        got = bool(Boxes.of(np.eye(4)[None], ha[None]).hit(Ta[None], Boxes.of(Tb[None], hb[None]))[0])
+        got = bool(Pieces.of(np.eye(4)[None, None], ha[None]).hit(Ta[None], Boxes.of(Tb[None], hb[None]))[0])
         d = depth(Ta[:3, 3], Ta[:3, :3], ha, Tb[:3, 3], Tb[:3, :3], hb)[0]
         res = coal.CollisionResult()
         by_coal = coal.collide(coal.Box(*(2 * ha)), coal_transform(Ta), coal.Box(*(2 * hb)), coal_transform(Tb),
@@ -63,7 +63,7 @@ def test_cells_are_the_octrees_leaves_and_merged_leaves_fill_their_cells():
     assert merged.grid.sum() == 4 ** 3 + 1 and merged.grid.shape == (5, 4, 4)
     assert merged.summed[-1, -1, -1] == merged.grid.sum()
     empty = Cells.from_leaves(np.zeros((0, 6)), r)
-    assert not Boxes.of(np.eye(4)[None], np.full((1, 3), 1.0)).hit(np.eye(4)[None], empty).any()
+    assert not Pieces.of(np.eye(4)[None, None], np.full((1, 3), 1.0)).hit(np.eye(4)[None], empty).any()
 
 
 def test_boxes_meet_the_occupied_cells_exactly_and_coal_misses_only_grazes():
@@ -77,7 +77,7 @@ def test_boxes_meet_the_occupied_cells_exactly_and_coal_misses_only_grazes():
     hits = grazes = 0
     for size in ((0.003, 0.011, 0.015), (0.0675, 0.035, 0.0525)):  # a pad, the body
         h = np.array(size)
-        piece = Boxes.of(np.eye(4)[None], h[None])
+        piece = Pieces.of(np.eye(4)[None, None], h[None])
         poses = np.stack([random_pose(rng, 0.07) for _ in range(300)])
         got = piece.hit(poses, cells)
         for T, g in zip(poses, got):
@@ -106,15 +106,15 @@ def test_boxes_meet_a_parts_surface_as_coal_says_and_fingers_may_touch_the_grasp
     for _ in range(n):
         h, T = rng.uniform(0.001, 0.02, 3), random_pose(rng, 0.07)
         finger, allowed = bool(rng.integers(0, 2)), int(rng.integers(-1, 5))
-        got = Boxes.of(np.eye(4)[None], h[None], np.array([finger])).hit(T[None], parts, np.array([allowed]))[0]
+        got = Pieces.of(np.eye(4)[None, None], h[None], np.array([finger])).hit(T[None], parts, allowed=np.array([allowed]))[0]
         want = any(coal.collide(coal.Box(*(2 * h)), coal_transform(T), bvh, coal_transform(P), coal.CollisionRequest(),
                                 coal.CollisionResult()) > 0 for j, P in enumerate(poses) if not (finger and j == allowed))
         assert got == want
         hits += got
     assert 0.1 * n < hits < 0.6 * n
     inside = poses[0] @ transform(t=(0.0185, 0.0, 0.0))  # in the ring's wall, 6 mm from each face
-    assert not Boxes.of(np.eye(4)[None], np.full((1, 3), 0.002)).hit(inside[None], parts)[0]
-    assert Boxes.of(np.eye(4)[None], np.full((1, 3), 0.008)).hit(inside[None], parts)[0]
+    assert not Pieces.of(np.eye(4)[None, None], np.full((1, 3), 0.002)).hit(inside[None], parts)[0]
+    assert Pieces.of(np.eye(4)[None, None], np.full((1, 3), 0.008)).hit(inside[None], parts)[0]
 
 
 def test_the_batches_give_the_single_queries_verdicts_by_coal_for_a_cad_finger_and_by_box_overlap_for_boxes(tmp_path):
@@ -139,7 +139,7 @@ def test_the_batches_give_the_single_queries_verdicts_by_coal_for_a_cad_finger_a
     for gripper, coal_only in ((cad, True), (cell.gripper, False)):
         w = CollisionWorld(cell.kin, gripper, (mesh.vertices, mesh.faces), 0.05, cell.home)
         w.set_scene(cell.static, parts, voxels)
-        assert all((w._pieces_as_boxes(c, 0.04) is None) == coal_only for c in ("static", "voxels", "targets"))
+        assert all((w._pieces_as_boxes(c, (0.04,)) is None) == coal_only for c in ("static", "voxels", "targets"))
         got = w.gripper_batch(Ts, np.full(len(Ts), 0.04), allowed=allowed)
         w.set_opening(0.04)
         want = []
@@ -156,5 +156,5 @@ def test_the_default_gripper_is_screened_by_box_overlap_unless_a_margin_is_kept(
     cell = make_cell()
     w = CollisionWorld(cell.kin, cell.gripper, None, 0.05, cell.home, part_clearance=clearance)
     w.set_scene(cell.static, None, octree(np.zeros((1, 3)), 0.005))
-    assert w._pieces_as_boxes("static", 0.04) is not None  # the static cell keeps no margin from the gripper
-    assert (w._pieces_as_boxes("voxels", 0.04) is None) == (clearance > 0)
+    assert w._pieces_as_boxes("static", (0.04,)) is not None  # the static cell keeps no margin from the gripper
+    assert (w._pieces_as_boxes("voxels", (0.04,)) is None) == (clearance > 0)
