@@ -416,7 +416,7 @@ class Mesh:
         """Halve each node's triangles at the median along its longest side until `leaf` or fewer remain."""
         V = np.asarray(vertices, dtype=np.float64)
         tri = V[np.asarray(faces, dtype=np.int64).reshape(-1, 3)]
-        n = max(1, 2 * int(np.ceil(len(tri) / max(1, leaf))) * 2)  # nodes: at most twice the leaves
+        n = 4 * int(np.ceil(len(tri) / max(1, leaf)))  # nodes: each leaf holds at least leaf / 2, a tree < 2 x leaves
         lo, hi = np.zeros((n, 3)), np.zeros((n, 3))
         child, start, stop = np.full(n, -1, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
         order: list[int] = []

@@ -349,7 +349,7 @@ class CollisionWorld:
         self._pools: dict[str, tuple[object, float]] = {}  # category -> (batch manager of the free gripper's view, its opening)
         self._box_pieces: dict[tuple[str, tuple[float, ...]], Pieces | None] = {}  # (category, openings) -> the view's
         #   pieces as boxes at those openings
-        self._obstacles: dict[str, Boxes | Cells] = {}  # category -> the scene's as boxes or cells (box_overlap)
+        self._obstacles: dict[str, Boxes | Cells | Parts] = {}  # category -> the scene's objects for box_overlap
         box_overlap.warm()
         self._capacity = 0  # target slots in the views
         self._voxels = None
@@ -461,10 +461,10 @@ class CollisionWorld:
         corridor included, "voxels" and "targets", `allowed` (K,) the target each pose grasps, -1 none) of the first one
         the free gripper touches, as gripper_collides(T, [category]) says with allow(allowed[k]) (box_overlap's exact
         test finds also the overlaps under 0.2 mm that coal's octree reads as free), or -1 for none. A pose that
-        touches one is not checked against the next. Each category is one compiled batch per distinct opening:
-        box_overlap's where the view's pieces are all boxes and keep no margin, else coal's, pinocchio's broad-phase
-        manager pool (one per category and scene, its fingers moved to each opening) for the static cell and the
-        voxels, and a query per pose for the targets (whose pairs depend on the grasp target)."""
+        touches one is not checked against the next. Each category is one compiled call: box_overlap's, every opening
+        at once, where the view's pieces are all boxes and keep no margin; else coal's, pinocchio's broad-phase manager
+        pool per distinct opening (one per category and scene, its fingers moved to each opening) for the static cell
+        and the voxels, and a query per pose for the targets (whose pairs depend on the grasp target)."""
         if not set(categories) <= set(BATCHED):
             raise InputError(f"only {BATCHED} are checked in batches, not {sorted(set(categories) - set(BATCHED))}")
         T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)

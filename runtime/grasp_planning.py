@@ -51,7 +51,7 @@ from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
 STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s static batch ...
-GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... its voxel batch and stage1's own check (in plan(): targets)
+GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... its targets' and voxels' batches, and stage1's own check
 _BATCH_REASONS = tuple(STATIC_BLOCKED if c == "static" else GRIPPER_BLOCKED for c in BATCHED)  # plan()'s failures
 TERMS = ("align", "yaw", "conf", "height")
 
@@ -348,7 +348,7 @@ class GraspPlanner:
                     stats.skipped += int(at[0]) + 1
                     chunk, after = chunk[int(at[0]) + 1:], None
                 t1 = time.perf_counter()
-                # The gripper against the static cell for the whole chunk in one batch, then against the voxels.
+                # The free gripper against the static cell, the targets and the voxels for the whole chunk at once.
                 P_, M_ = np.divmod(chunk, M)
                 T = targets.poses[P_] @ self.candidates.T_obj_tcp[M_]
                 blocked = self.world.gripper_batch(T, self.openings[M_], BATCHED, P_)  # index in BATCHED, -1: none
