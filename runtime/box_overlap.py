@@ -9,7 +9,12 @@ triangle) at well under a microsecond a grasp against the static cell's boxes. T
 a dense grid with a summed occupancy table, so a box is halved only where it meets occupied cells; a part is its
 mesh's triangles under a tree of bounding boxes, its surface tested as coal tests it (a box wholly inside the
 material meets nothing). CollisionWorld.gripper_batch takes this path where it applies (box pieces, no security
-margin) and coal otherwise."""
+margin) and coal otherwise.
+
+The arm (`Arm`) is screened, not decided: its pieces are cylinders, so a configuration counts as free where the boxes
+that bound them (and round pieces' capsules) keep apart from the static cell and from each other, and coal decides
+the rest. Stage 2 re-checks ~400 configurations a plan, ~11 us each by coal; ~1.5 us each here, in one call a motion,
+and 99 % of the free ones are cleared."""
 
 from __future__ import annotations
 
@@ -452,3 +457,145 @@ def warm() -> None:
     one.hit(np.eye(4)[None], box)
     one.hit(np.eye(4)[None], Cells.from_leaves(np.array([[0.0, 0.0, 0.0, 0.01, 1.0, 0.5]]), 0.01))
     one.hit(np.eye(4)[None], Parts(Mesh.of(np.eye(3), np.array([[0, 1, 2]])), np.eye(4)[None]), allowed=np.array([-1]))
+    two = np.zeros(2)
+    Arm(np.zeros(2, np.int64), np.stack([np.eye(4)] * 2), np.eye(3)[:2], np.ones(2, np.int64), np.zeros((2, 3)),
+        np.stack([np.eye(3)] * 2), np.full((2, 3), 0.01), two, two, np.array([[0, 1]]), np.zeros(1)).clear(np.zeros((1, 1)), box)
+
+
+@njit(cache=True)
+def _rotate(axis: F64, angle: float, out: F64) -> None:
+    """The rotation by `angle` about the unit `axis` (Rodrigues)."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y, z = axis[0], axis[1], axis[2]
+    t = 1.0 - c
+    out[0, 0], out[0, 1], out[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+    out[1, 0], out[1, 1], out[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+    out[2, 0], out[2, 1], out[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
+
+
+@njit(cache=True)
+def _segments_apart(p1: F64, d1: F64, p2: F64, d2: F64, gap: float) -> bool:
+    """Whether segments p1 + s d1 and p2 + t d2 (s, t in [-1, 1]) are more than `gap` apart (Ericson's closest
+    points, 5.1.9)."""
+    r0, r1, r2 = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a = 4.0 * (d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])  # the segments as p - d + u (2 d), u in [0, 1]
+    e = 4.0 * (d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2])
+    w0, w1, w2 = r0 - d1[0] + d2[0], r1 - d1[1] + d2[1], r2 - d1[2] + d2[2]
+    f = 2.0 * (d2[0] * w0 + d2[1] * w1 + d2[2] * w2)
+    c = 2.0 * (d1[0] * w0 + d1[1] * w1 + d1[2] * w2)
+    b = 4.0 * (d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2])
+    if a <= 1e-24 and e <= 1e-24:
+        s = t = 0.0
+    elif a <= 1e-24:
+        s, t = 0.0, min(1.0, max(0.0, f / e))
+    elif e <= 1e-24:
+        s, t = min(1.0, max(0.0, -c / a)), 0.0
+    else:
+        den = a * e - b * b
+        s = min(1.0, max(0.0, (b * f - c * e) / den)) if den > 1e-24 else 0.0
+        t = (b * s + f) / e
+        if t < 0.0:
+            t, s = 0.0, min(1.0, max(0.0, -c / a))
+        elif t > 1.0:
+            t, s = 1.0, min(1.0, max(0.0, (b - c) / a))
+    x0 = w0 + 2.0 * (d1[0] * s - d2[0] * t)
+    x1 = w1 + 2.0 * (d1[1] * s - d2[1] * t)
+    x2 = w2 + 2.0 * (d1[2] * s - d2[2] * t)
+    return x0 * x0 + x1 * x1 + x2 * x2 > gap * gap
+
+
+@njit(cache=True)
+def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: np.ndarray, lc: F64, lR: F64, ph: F64,
+               radius: F64, segment: F64, oc: F64, oR: F64, oh: F64, pa: np.ndarray, pb: np.ndarray, margin: F64
+               ) -> np.ndarray:
+    """(K,) bool: at each configuration Q[k] (joint j turning about axes[j] by Q[k, j - 1] after placements[j] in its
+    parent's frame, joint 0 the world), no pair (pa, pb) overlaps, b grown by the pair's margin: their boxes are apart,
+    or both are round and their capsules are. Boxes 0 .. n-1 are the pieces (centre lc and axes lR in their joint's
+    frame, half sizes ph; a round one, radius[i] >= 0, lies also in the capsule of that radius about the segment along
+    its box's z axis, segment[i] either side of the centre), n .. n+m-1 the obstacles (world frame)."""
+    J, n, m = parents.shape[0], ph.shape[0], oh.shape[0]
+    M = np.empty((J, 4, 4))
+    M[0] = np.eye(4)
+    rot, A = np.empty((3, 3)), np.empty((3, 4))
+    c, R, h = np.empty((n + m, 3)), np.empty((n + m, 3, 3)), np.empty((n + m, 3))
+    e = np.empty((n + m, 3))  # bounding boxes' half sizes, world axes
+    reach = np.empty(n + m)  # bounding sphere radii
+    for i in range(n + m):
+        h[i] = ph[i] if i < n else oh[i - n]
+        reach[i] = np.sqrt(h[i, 0] ** 2 + h[i, 1] ** 2 + h[i, 2] ** 2)
+    for j in range(m):
+        c[n + j], R[n + j] = oc[j], oR[j]
+        for a in range(3):
+            e[n + j, a] = abs(oR[j, a, 0]) * oh[j, 0] + abs(oR[j, a, 1]) * oh[j, 1] + abs(oR[j, a, 2]) * oh[j, 2]
+    hb, Rs, As, ts = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    da, db = np.empty(3), np.empty(3)
+    out = np.ones(Q.shape[0], np.bool_)
+    for k in range(Q.shape[0]):
+        for j in range(1, J):  # M[j] = M[parent] @ placements[j] @ rot
+            _rotate(axes[j], Q[k, j - 1], rot)
+            P, B = placements[j], M[parents[j]]
+            for a in range(3):
+                for b in range(3):
+                    A[a, b] = P[a, 0] * rot[0, b] + P[a, 1] * rot[1, b] + P[a, 2] * rot[2, b]
+                A[a, 3] = P[a, 3]
+            for a in range(3):
+                for b in range(4):
+                    M[j, a, b] = B[a, 0] * A[0, b] + B[a, 1] * A[1, b] + B[a, 2] * A[2, b] + (B[a, 3] if b == 3 else 0.0)
+            M[j, 3, :3] = 0.0
+            M[j, 3, 3] = 1.0
+        for i in range(n):
+            T = M[joint[i]]
+            for a in range(3):
+                c[i, a] = T[a, 0] * lc[i, 0] + T[a, 1] * lc[i, 1] + T[a, 2] * lc[i, 2] + T[a, 3]
+                for b in range(3):
+                    R[i, a, b] = T[a, 0] * lR[i, 0, b] + T[a, 1] * lR[i, 1, b] + T[a, 2] * lR[i, 2, b]
+            for a in range(3):
+                e[i, a] = abs(R[i, a, 0]) * ph[i, 0] + abs(R[i, a, 1]) * ph[i, 1] + abs(R[i, a, 2]) * ph[i, 2]
+        for p in range(pa.shape[0]):
+            a, b, g = pa[p], pb[p], margin[p]
+            d0, d1, d2 = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
+            if abs(d0) > e[a, 0] + e[b, 0] + g or abs(d1) > e[a, 1] + e[b, 1] + g or abs(d2) > e[a, 2] + e[b, 2] + g:
+                continue  # bounding boxes apart
+            r = reach[a] + reach[b] + 1.7320508075688772 * g  # the grown box's sphere
+            if d0 * d0 + d1 * d1 + d2 * d2 > r * r:
+                continue
+            hb[0], hb[1], hb[2] = h[b, 0] + g, h[b, 1] + g, h[b, 2] + g
+            if not _overlap(c[a], R[a], h[a], c[b], R[b], hb, Rs, As, ts):
+                continue
+            if b < n and radius[a] >= 0 and radius[b] >= 0:
+                for x in range(3):
+                    da[x] = R[a, x, 2] * segment[a]
+                    db[x] = R[b, x, 2] * segment[b]
+                if _segments_apart(c[a], da, c[b], db, radius[a] + radius[b] + g):
+                    continue
+            out[k] = False
+            break
+    return out
+
+
+@dataclass(frozen=True)
+class Arm:
+    """A serial arm of revolute joints with its pieces bounded by boxes, and the pairs to keep apart: a configuration
+    none of whose pairs' boxes overlap is free of those pairs whatever the shapes inside the boxes, so only the
+    others need an exact test."""
+
+    parents: np.ndarray  # (J,) joint j's parent (joint 0, the world, its own)
+    placements: F64  # (J, 4, 4) joint j's frame in its parent's at zero
+    axes: F64  # (J, 3) the unit axis it turns about, its own frame
+    joint: np.ndarray  # (N,) each piece's joint
+    centers: F64  # (N, 3) and rotations (N, 3, 3): each box in its joint's frame
+    rotations: F64
+    halves: F64  # (N, 3)
+    radius: F64  # (N,) a round piece's capsule (about its box's z axis: a cylinder's, say), -1 for others ...
+    segment: F64  # (N,) ... and the half length of the capsule's segment
+    pairs: np.ndarray  # (P, 2): two pieces, or a piece and obstacle N + j
+    margins: F64  # (P,) m: how far apart the pair keeps (box b grown by it)
+
+    def clear(self, Q: F64, obstacles: Boxes) -> np.ndarray:
+        """(K,) bool: whether no pair's boxes overlap at each configuration Q (K, J - 1)."""
+        Q = np.ascontiguousarray(np.asarray(Q, dtype=np.float64).reshape(-1, len(self.parents) - 1))
+        if not len(self.pairs):
+            return np.ones(len(Q), bool)
+        return _arm_clear(Q, self.parents, self.placements, self.axes, self.joint, self.centers, self.rotations,
+                          self.halves, self.radius, self.segment, obstacles.centers, obstacles.rotations, obstacles.halves,
+                          np.ascontiguousarray(self.pairs[:, 0]), np.ascontiguousarray(self.pairs[:, 1]), self.margins)

@@ -11,7 +11,9 @@ Two bodies move in it, both pinocchio models: the arm with the gripper at its fl
 (joint configurations), and a free-flying gripper with its approach corridor (TCP poses),
 which screens grasps before any IK is solved (`gripper_batch` does a whole chunk of grasps
 against the static cell, the voxels and the targets, one compiled call per category and opening: box_overlap's exact
-test where the gripper's pieces are boxes, else coal's). Each body sees each category through its
+test where the gripper's pieces are boxes, else coal's). A motion's dense re-check asks `robot_screen` first: the
+configurations at which boxes and capsules around the arm's pieces meet neither the static cell nor each other are
+free, and only the rest go to coal (~1 % of stage 2's). Each body sees each category through its
 own pinocchio GeometryModel and broad-phase manager (coal's collision objects, checked in
 C++), so a query is one call per category, cheapest first, stopping at the first contact;
 a new scene rebuilds only what changed (target slots are reused and re-placed).
@@ -30,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickalo.runtime import box_overlap
-from pickalo.runtime.box_overlap import Boxes, Cells, Mesh, Parts, Pieces
+from pickalo.runtime.box_overlap import Arm, Boxes, Cells, Mesh, Parts, Pieces
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -185,7 +187,17 @@ class _View:
         if category != "static":  # the gripper keeps its clearance from the parts around the one it grasps
             for k in np.flatnonzero((self.kind == FINGER) | (self.kind == BODY)):
                 self.data.collisionRequests[int(k)].security_margin = body.part_clearance
-        self.margins = any(r.security_margin != 0 for r in self.data.collisionRequests)  # coal's distances, not overlap
+        self.margin = np.array([r.security_margin for r in self.data.collisionRequests])
+        self.margins = bool(np.any(self.margin != 0))  # coal's distances, not overlap
+        self.pairs = np.stack([i, j], axis=1) if len(i) else np.zeros((0, 2), int)
+        bounds = [_local_box(o.geometry) for o in gm.geometryObjects[:first]]
+        self.bounds: tuple[F64, ...] | None = None  # the pieces' bounds as box_overlap.Arm has them (None: a piece has none)
+        if all(b is not None for b in bounds):
+            placed = [gm.geometryObjects[k].placement for k in range(first)]
+            self.bounds = (np.array([o.parentJoint for o in gm.geometryObjects[:first]], dtype=np.int64),
+                           np.array([m.act(b[0]) for m, b in zip(placed, bounds)]), np.array([m.rotation for m in placed]),
+                           *(np.array([b[i] for b in bounds]) for i in (1, 2, 3)))
+            self.box_centres = np.array([b[0] for b in bounds])  # in each piece's own frame
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
         self.synced = -1  # the body's `moved` count when they were last brought up to date
@@ -324,6 +336,8 @@ class CollisionWorld:
         kinds.append(HELD)
         self._arm = _Body(kin.model, geom, kinds)
         self._arm.self_pairs = self._self_pairs(geom, home)
+        self._chain = _chain(kin.model)  # the joints for box_overlap.Arm (None: not all revolute)
+        self._arm_boxes: tuple[tuple, Arm | None] = ((), None)  # (the static view's state, its pieces as boxes)
         self.static_clearance = float(static_clearance)
         self._arm.carry_clearance, self._arm.static_clearance = float(carry_clearance), self.static_clearance
         self._arm.part_clearance = float(part_clearance)
@@ -364,10 +378,12 @@ class CollisionWorld:
                    float(g["static_clearance"]), float(g["part_clearance"]))
 
     def _self_pairs(self, geom: pin.GeometryModel, home: np.ndarray | None) -> list[tuple[int, int]]:
-        """Arm self-collision pairs: pieces two or more joints apart, not in contact at home."""
+        """Arm self-collision pairs: pieces two or more joints apart whose distance the joints can change (_fixed_distance),
+        not in contact at home."""
         objs = geom.geometryObjects
         pairs = [(a, b) for a in range(geom.ngeoms) for b in range(a + 1, geom.ngeoms)
-                 if self._held_id not in (a, b) and abs(objs[a].parentJoint - objs[b].parentJoint) >= 2]
+                 if self._held_id not in (a, b) and abs(objs[a].parentJoint - objs[b].parentJoint) >= 2
+                 and not _fixed_distance(self.kin.model, objs[a], objs[b])]
         gm = geom.copy()
         for a, b in pairs:
             gm.addCollisionPair(pin.CollisionPair(a, b))
@@ -449,6 +465,41 @@ class CollisionWorld:
     def robot_collides(self, q: np.ndarray, check: Iterable[str] = ALL) -> bool:
         """Whether the arm with its gripper (and held part) at joints q touches the checked categories."""
         return self._arm.collides(np.asarray(q, dtype=np.float64), _check(check), self._allowed, self._held, len(self.target_poses))
+
+    def robot_screen(self, Q: F64, check: Iterable[str] = ALL) -> np.ndarray:
+        """(K,) bool for configurations Q (K, 6): True where the boxes bounding the arm's pieces, its gripper's and a held
+        part's (grown by the pair's clearance) overlap neither the static boxes nor each other, so robot_collides(q,
+        check) is False; False where only robot_collides can tell. One compiled call (~1 us a configuration against
+        coal's ~11); it screens the static cell and the arm itself only, so a query of other categories gets all False,
+        as does an arm with a piece it cannot bound."""
+        Q = np.asarray(Q, dtype=np.float64).reshape(-1, 6)
+        check = _check(check)
+        if not check:
+            return np.ones(len(Q), bool)
+        arm = self._boxed_arm() if check == _STATIC else None
+        return np.zeros(len(Q), bool) if arm is None else arm.clear(Q, self._obstacles["static"])
+
+    def _boxed_arm(self) -> Arm | None:
+        """The static view's pieces as boxes on their joints, with the pairs it checks now (rebuilt when a piece moved or
+        the held part changed)."""
+        v, body = self._arm.views["static"], self._arm
+        if v is None or self._chain is None:
+            return None
+        v.sync(body.placements, body.moved, self._allowed, self._held, len(self.target_poses))
+        key = (id(v), body.moved, v.state)
+        if self._arm_boxes[0] != key:
+            arm = None
+            if v.bounds is not None:
+                joint, centres, rotations, *rest = v.bounds
+                centres, rotations = centres.copy(), rotations.copy()
+                for gid, pl in body.placements.items():  # the pieces moved since the view was made: fingers, held part
+                    if (k := v.index.get(gid)) is not None:
+                        centres[k], rotations[k] = pl.act(v.box_centres[k]), pl.rotation
+                active = np.flatnonzero(v.active)
+                arm = Arm(*self._chain, joint, centres, rotations, *rest, np.ascontiguousarray(v.pairs[active], dtype=np.int64),
+                          np.maximum(0.0, v.margin[active]))
+            self._arm_boxes = (key, arm)
+        return self._arm_boxes[1]
 
     def gripper_collides(self, T_world_tcp: F64, check: Iterable[str] = ALL) -> bool:
         """Whether the gripper alone at T_world_tcp touches them (its corridor: static only)."""
@@ -541,6 +592,84 @@ class CollisionWorld:
 
 
 _CHECKS: dict[frozenset, frozenset] = {}
+_STATIC = frozenset({"static"})
+_ROUND = (coal.Cylinder, coal.Capsule, coal.Cone)  # shapes a turn about their own z axis leaves as they were
+
+
+def _local_box(g: Any) -> tuple[F64, F64, float, float] | None:
+    """The box (centre, half sizes) bounding a coal shape in its own frame, and for a round one the capsule about the
+    box's z axis that holds it too: its radius (-1: not round) and half segment; None for a kind not bounded here."""
+    z = np.zeros(3)
+    if isinstance(g, coal.Box):
+        return z, np.asarray(g.halfSide, dtype=np.float64), -1.0, 0.0
+    if isinstance(g, (coal.Cylinder, coal.Cone)):
+        return z, np.array([g.radius, g.radius, g.halfLength]), float(g.radius), float(g.halfLength)
+    if isinstance(g, coal.Capsule):
+        return z, np.array([g.radius, g.radius, g.halfLength + g.radius]), float(g.radius), float(g.halfLength)
+    if isinstance(g, coal.Sphere):
+        return z, np.full(3, g.radius), float(g.radius), 0.0
+    pts = g.points() if isinstance(g, coal.ConvexBase) else g.vertices() if isinstance(g, coal.BVHModelBase) else None
+    if pts is None or not len(pts):
+        return None
+    P = np.asarray(pts, dtype=np.float64)
+    return (P.min(0) + P.max(0)) / 2, (P.max(0) - P.min(0)) / 2, -1.0, 0.0
+
+
+def _axis(joint: Any) -> F64 | None:
+    """The unit axis a one-angle revolute joint turns about in its own frame (None: another kind)."""
+    name = joint.shortname()
+    if name in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+        return np.eye(3)["XYZ".index(name[-1])]
+    if name == "JointModelRevoluteUnaligned":
+        return np.asarray(joint.axis, dtype=np.float64) / np.linalg.norm(joint.axis)
+    return None
+
+
+def _chain(model: pin.Model) -> tuple[np.ndarray, F64, F64] | None:
+    """(parents, placements, axes) of the model's joints for box_overlap.Arm, joint 0 the world; None unless each joint
+    is one revolute angle, q[j - 1] for joint j."""
+    axes = [np.zeros(3)] + [_axis(j) for j in model.joints[1:]]
+    if any(a is None for a in axes) or list(model.idx_qs[1:]) != list(range(model.njoints - 1)):
+        return None
+    return (np.array(model.parents, dtype=np.int64), np.array([m.homogeneous for m in model.jointPlacements]),
+            np.array(axes))
+
+
+def _fixed_distance(model: pin.Model, a: Any, b: Any) -> bool:
+    """Whether every joint between pieces a and b (GeometryObjects) turns one of them about its own axis of symmetry
+    (a cylinder's, say): their distance is then the same at every configuration, and a pair free at home is free
+    everywhere (UR5e: the base and the shoulder, the wrist's cylinders)."""
+    if a.parentJoint > b.parentJoint:
+        a, b = b, a
+    chain, j = [], b.parentJoint  # the joints from a's (not included) to b's
+    while j != a.parentJoint:
+        if j == 0:
+            return False  # not on one chain
+        chain.append(j)
+        j = model.parents[j]
+    chain.reverse()
+    if isinstance(a.geometry, _ROUND):  # a's axis line in its joint's frame, then in each joint's it turns about
+        p, d = a.placement.translation, a.placement.rotation[:, 2]
+        while chain and (u := _axis(model.joints[chain[0]])) is not None:
+            P = model.jointPlacements[chain[0]]
+            if not _same_line(p, d, P.translation, P.rotation @ u):
+                break
+            p, d = P.actInv(p), P.rotation.T @ d
+            chain.pop(0)
+    if chain and isinstance(b.geometry, _ROUND):  # b's line in its joint's frame, then in each parent's
+        p, d = b.placement.translation, b.placement.rotation[:, 2]
+        while chain and (u := _axis(model.joints[chain[-1]])) is not None:
+            if not _same_line(p, d, np.zeros(3), u):
+                break
+            P = model.jointPlacements[chain[-1]]
+            p, d = P.act(p), P.rotation @ d
+            chain.pop()
+    return not chain
+
+
+def _same_line(p: F64, d: F64, q: F64, e: F64, tol: float = 1e-9) -> bool:
+    """Whether the line through p along d is the one through q along e."""
+    return bool(np.linalg.norm(np.cross(d, e)) < tol and np.linalg.norm(np.cross(q - p, d)) < tol)
 
 
 def _inside(a: Any, b: Any) -> bool:

@@ -136,8 +136,10 @@ class MotionPlanner:
         return Motion(phase, W, speed, tr.duration)
 
     def _all_valid(self, P: F64) -> bool:
-        """Whether every configuration is free (ends first, then ever finer midpoints: a blocked stretch shows early)."""
-        return all(self.valid(P[k]) for k in _bisection_order(len(P)))
+        """Whether every configuration is free: those the arm's bounding boxes clear (CollisionWorld.robot_screen, all
+        in one call), the others by coal, ends first, then ever finer midpoints (a blocked stretch shows early)."""
+        known = self.world.robot_screen(P, self.check)
+        return all(known[k] or self.valid(P[k]) for k in _bisection_order(len(P)))
 
     def joined(self, phase: str, first: Motion, waypoints: F64, second: str, check: Iterable[str], then: Callable[[], None]
                ) -> Motion | None:

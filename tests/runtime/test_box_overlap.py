@@ -158,3 +158,86 @@ def test_the_default_gripper_is_screened_by_box_overlap_unless_a_margin_is_kept(
     w.set_scene(cell.static, None, octree(np.zeros((1, 3)), 0.005))
     assert w._pieces_as_boxes("static", (0.04,)) is not None  # the static cell keeps no margin from the gripper
     assert (w._pieces_as_boxes("voxels", (0.04,)) is None) == (clearance > 0)
+
+
+def arm_configurations(cell, rng, n: int = 300) -> np.ndarray:
+    """(2n, 6): n reaching TCPs in and around the bin (tilted up to 70 deg, IK), n anywhere within the joint limits."""
+    down = np.diag([1.0, -1.0, -1.0])
+    Q = []
+    while len(Q) < n:
+        T = cell.T_world_bin @ transform(axis_angle(rng.normal(size=3), rng.uniform(0, 1.2)) @ down,
+                                         rng.uniform((-0.4, -0.3, -0.02), (0.4, 0.3, 0.3)))
+        if (q := cell.kin.ik(T, cell.home)) is not None:
+            Q.append(q)
+    return np.concatenate([Q, rng.uniform(cell.kin.lower, cell.kin.upper, (n, 6))])
+
+
+@pytest.mark.parametrize("state", ["open", "narrow", "holding"])
+def test_the_arm_screen_clears_only_free_configurations_and_most_of_them(state):
+    """robot_screen's bounding boxes and capsules hold the arm's cylinders, the gripper's boxes and a held part's hull
+    grown by its clearance: what they clear coal finds free, at every opening and with a part held."""
+    cell = make_cell()
+    w = cell.world
+    w.set_scene(cell.static, np.stack([cell.T_world_bin @ transform(t=(0.0, 0.0, 0.03))]))
+    w.set_opening({"open": 0.085, "narrow": 0.02, "holding": 0.036}[state])
+    if state == "holding":
+        w.hold(0, transform(t=(0.0, 0.0, 0.012)))
+    Q = arm_configurations(cell, np.random.default_rng(11))
+    clear = w.robot_screen(Q, ["static"])
+    collides = np.array([w.robot_collides(q, ["static"]) for q in Q])
+    assert collides.sum() > 150 and (~collides).sum() > 150  # walls, floor, table and the arm itself; free space
+    assert not np.any(clear & collides)
+    assert clear.sum() >= 0.85 * (~collides).sum()
+    assert not w.robot_screen(Q, ["static", "voxels"]).any()  # only the static cell is screened ...
+    assert w.robot_screen(Q, []).all()  # ... and nothing checked is nothing met
+    w.hold(None)
+
+
+def test_arm_pairs_whose_distance_no_joint_changes_are_not_checked():
+    """On the UR5e the pan joint turns the shoulder about the base cylinder's axis and the lift joint turns it about its
+    own; the wrist's joints turn its cylinders likewise: those pairs keep one distance (coal's, at random
+    configurations), were free at home, and are left out of the self checks."""
+    import pinocchio as pin
+
+    from pickalo.runtime.collision import _fixed_distance
+    from pickalo.runtime.kinematics import Kinematics
+    from pickalo.runtime.ur5e import URDF
+
+    kin = Kinematics()
+    geom = pin.buildGeomFromUrdf(kin.model, str(URDF), pin.COLLISION)
+    objs = geom.geometryObjects
+    pairs = [(a, b) for a in range(geom.ngeoms) for b in range(a + 1, geom.ngeoms)
+             if abs(objs[a].parentJoint - objs[b].parentJoint) >= 2]
+    fixed = [(a, b) for a, b in pairs if _fixed_distance(kin.model, objs[a], objs[b])]
+    assert {(objs[a].name, objs[b].name) for a, b in fixed} == {("base_0", "link2_0"), ("link3_1", "link5_0"),
+                                                                 ("link4_0", "link6_0")}
+    gm = geom.copy()
+    for a, b in pairs:
+        gm.addCollisionPair(pin.CollisionPair(a, b))
+    gd, data = pin.GeometryData(gm), kin.model.createData()
+    d = []
+    for q in np.random.default_rng(2).uniform(kin.lower, kin.upper, (60, 6)):
+        pin.computeDistances(kin.model, data, gm, gd, q)
+        d.append([r.min_distance for r in gd.distanceResults])
+    spread = np.ptp(np.array(d), axis=0)
+    is_fixed = np.array([p in fixed for p in pairs])
+    assert spread[is_fixed].max() < 1e-5
+    assert np.median(spread[~is_fixed]) > 0.05
+    cell = make_cell()
+    assert not set(fixed) & set(cell.world.bodies[0].self_pairs)
+
+
+def test_motions_are_refused_where_coal_alone_refuses_them(monkeypatch):
+    """The dense re-check of a motion takes robot_screen's clear configurations as free: every verdict is the one that
+    checking each configuration by coal gives."""
+    cell = make_cell()
+    w, mp = cell.world, cell.planner.motion
+    w.set_scene(cell.static)
+    rng = np.random.default_rng(5)
+    Q = arm_configurations(cell, rng, 80)[:80]  # reaching into the bin: moves of ~0.1 rad a joint from each
+    pairs = [(q, q + rng.normal(0.0, 0.1, 6)) for q in Q]
+    screened = [mp.checked("m", np.stack(p), ["static"]) is not None for p in pairs]
+    monkeypatch.setattr(w, "robot_screen", lambda P, check: np.zeros(len(P), bool))
+    by_coal = [mp.checked("m", np.stack(p), ["static"]) is not None for p in pairs]
+    assert screened == by_coal
+    assert 10 < sum(screened) < len(pairs) - 10
