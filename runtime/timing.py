@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from pickalo.runtime.errors import InputError
@@ -48,23 +49,74 @@ class Trajectory:
 
     def state(self, t: ArrayLike) -> tuple[F64, F64]:
         """Joint positions and velocities at times t (clipped to the motion)."""
-        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        t = np.clip(np.asarray(t, dtype=np.float64).reshape(-1), 0.0, self.duration)
         W, V, tau, b = self.W, self.V, self.tau, self.b
         if not len(V):
             return np.repeat(W[:1], len(t), axis=0), np.zeros((len(t), W.shape[1]))
         seg = np.clip(np.searchsorted(tau, t, side="right") - 1, 0, len(V) - 1)
-        q = W[seg] + V[seg] * (t - tau[seg])[:, None]
-        qd = V[seg].copy()
-        Vp = self.V_rest
-        for i in np.flatnonzero(b > 0):
-            m = np.abs(t - tau[i]) <= b[i] / 2 + 1e-12  # rounding must not drop the end point
-            if not m.any():
+        return _state(t, seg, np.ascontiguousarray(W), np.ascontiguousarray(self.V_rest), tau, b)
+
+
+@njit(cache=True)
+def _state(t: F64, seg: np.ndarray, W: F64, Vp: F64, tau: F64, b: F64) -> tuple[F64, F64]:
+    """Trajectory.state's positions and velocities at times t on lines seg (Vp: V_rest), compiled: on the line, then
+    inside any blend whose span holds t (the later blend wins where two spans touch)."""
+    K, dof = t.shape[0], W.shape[1]
+    q, qd = np.empty((K, dof)), np.empty((K, dof))
+    for k in range(K):
+        i = seg[k]
+        for j in range(dof):
+            q[k, j] = W[i, j] + Vp[i + 1, j] * (t[k] - tau[i])
+            qd[k, j] = Vp[i + 1, j]
+        for i in range(b.shape[0]):
+            if not b[i] > 0 or not abs(t[k] - tau[i]) <= b[i] / 2 + 1e-12:  # rounding must not drop the end point
                 continue
-            s = np.clip(t[m] - tau[i] + b[i] / 2, 0.0, b[i])[:, None]
-            acc = (Vp[i + 1] - Vp[i]) / b[i]
-            q[m] = W[i] + Vp[i] * (t[m] - tau[i])[:, None] + 0.5 * acc * s * s
-            qd[m] = Vp[i] + acc * s
-        return q, qd
+            s = min(max(t[k] - tau[i] + b[i] / 2, 0.0), b[i])
+            for j in range(dof):
+                acc = (Vp[i + 1, j] - Vp[i, j]) / b[i]
+                q[k, j] = W[i, j] + Vp[i, j] * (t[k] - tau[i]) + 0.5 * acc * s * s
+                qd[k, j] = Vp[i, j] + acc * s
+    return q, qd
+
+
+@njit(cache=True)
+def _segment_times(D: F64, v: F64, a: F64, iterations: int) -> F64:
+    """trajectory()'s segment durations: each at the fastest the speed limits allow, then grown until half of each
+    neighbouring blend fits in it (compiled: ~10 refinements of a 3-waypoint path cost ~0.3 ms in numpy)."""
+    n, dof = D.shape
+    T, need = np.zeros(n), np.empty(n)
+    for i in range(n):
+        for j in range(dof):
+            T[i] = max(T[i], abs(D[i, j]) / v[j])  # cruise at the speed limit
+    for _ in range(iterations):
+        _needs(D, T, a, need)
+        short = need > T * (1 + 1e-9)
+        if not short.any():
+            break
+        # A lone segment's need falls as 1/T: the geometric mean lands on its fixed point at once.
+        T = np.where(short, np.sqrt(T * need), T)
+    _needs(D, T, a, need)
+    worst = 0.0
+    for i in range(n):
+        worst = max(worst, need[i] / T[i])
+    return T * max(1.0, np.sqrt(worst))  # every T times k: every need over k; all fit
+
+
+@njit(cache=True)
+def _needs(D: F64, T: F64, a: F64, need: F64) -> None:
+    """The time each segment must last so that half of each neighbouring blend fits in it (_blends' durations at the
+    segments' velocities D / T), into `need`."""
+    n, dof = D.shape
+    prev = 0.0  # the blend at segment i's start
+    for i in range(n + 1):
+        b = 0.0
+        for j in range(dof):
+            vi = D[i, j] / T[i] if i < n else 0.0
+            vp = D[i - 1, j] / T[i - 1] if i > 0 else 0.0
+            b = max(b, abs(vi - vp) / a[j])
+        if i > 0:
+            need[i - 1] = (prev + b) / 2
+        prev = b
 
 
 def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float) -> tuple[F64, F64, F64]:
@@ -86,12 +138,6 @@ def _blends(V: F64, a: F64) -> F64:
     return np.max(np.abs(dV) / a, axis=1)
 
 
-def _need(D: F64, T: F64, a: F64) -> F64:
-    """Time each segment must last so that half of each neighbouring blend fits in it."""
-    b = _blends(D / T[:, None], a)
-    return (b[:-1] + b[1:]) / 2
-
-
 def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float = 1.0) -> Trajectory:
     """The blended, time-parameterised motion through the waypoints at a fraction `speed` of the limits."""
     W, v, a = _check(waypoints, vmax, amax, speed)
@@ -100,15 +146,7 @@ def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: fl
     D = np.diff(W, axis=0)
     if not len(D):  # standing still
         return Trajectory(W, np.zeros((0, W.shape[1])), np.zeros(0), np.zeros(1), np.zeros(1))
-    T = np.max(np.abs(D) / v, axis=1)  # cruise at the speed limit
-    for _ in range(_ITERATIONS):
-        need = _need(D, T, a)
-        short = need > T * (1 + 1e-9)
-        if not short.any():
-            break
-        # A lone segment's need falls as 1/T: the geometric mean lands on its fixed point at once.
-        T = np.where(short, np.sqrt(T * need), T)
-    T = T * max(1.0, float(np.sqrt(np.max(_need(D, T, a) / T))))  # every T times k: every need over k; all fit
+    T = _segment_times(np.ascontiguousarray(D), np.ascontiguousarray(v), np.ascontiguousarray(a), _ITERATIONS)
     V = D / T[:, None]
     b = _blends(V, a)
     tau = b[0] / 2 + np.concatenate([[0.0], np.cumsum(T)])
