@@ -575,9 +575,9 @@ def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: n
 
 @dataclass(frozen=True)
 class Arm:
-    """A serial arm of revolute joints with its pieces bounded by boxes, and the pairs to keep apart: a configuration
-    none of whose pairs' boxes overlap is free of those pairs whatever the shapes inside the boxes, so only the
-    others need an exact test."""
+    """A serial arm of revolute joints with its pieces bounded by boxes (round ones by capsules too), and the pairs to
+    keep apart: a configuration at which every pair's boxes or capsules are apart is free of those pairs whatever
+    the shapes inside them, so only the others need an exact test."""
 
     parents: np.ndarray  # (J,) joint j's parent (joint 0, the world, its own)
     placements: F64  # (J, 4, 4) joint j's frame in its parent's at zero
@@ -592,7 +592,7 @@ class Arm:
     margins: F64  # (P,) m: how far apart the pair keeps (box b grown by it)
 
     def clear(self, Q: F64, obstacles: Boxes) -> np.ndarray:
-        """(K,) bool: whether no pair's boxes overlap at each configuration Q (K, J - 1)."""
+        """(K,) bool: whether every pair's boxes (or both capsules) are apart at each configuration Q (K, J - 1)."""
         Q = np.ascontiguousarray(np.asarray(Q, dtype=np.float64).reshape(-1, len(self.parents) - 1))
         if not len(self.pairs):
             return np.ones(len(Q), bool)
