@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable, Sequence
+from functools import cached_property
 from typing import Any
 
 import coal
@@ -190,14 +191,6 @@ class _View:
         self.margin = np.array([r.security_margin for r in self.data.collisionRequests])
         self.margins = bool(np.any(self.margin != 0))  # coal's distances, not overlap
         self.pairs = np.stack([i, j], axis=1) if len(i) else np.zeros((0, 2), int)
-        bounds = [_local_box(o.geometry) for o in gm.geometryObjects[:first]]
-        self.bounds: tuple[F64, ...] | None = None  # the pieces' bounds as box_overlap.Arm has them (None: a piece has none)
-        if all(b is not None for b in bounds):
-            placed = [gm.geometryObjects[k].placement for k in range(first)]
-            self.bounds = (np.array([o.parentJoint for o in gm.geometryObjects[:first]], dtype=np.int64),
-                           np.array([m.act(b[0]) for m, b in zip(placed, bounds)]), np.array([m.rotation for m in placed]),
-                           *(np.array([b[i] for b in bounds]) for i in (1, 2, 3)))
-            self.box_centres = np.array([b[0] for b in bounds])  # in each piece's own frame
         self.state: tuple[int, int, int] | None = None
         self.placed: dict[int, pin.SE3] = {}  # the moving-piece placements this model has
         self.synced = -1  # the body's `moved` count when they were last brought up to date
@@ -210,6 +203,20 @@ class _View:
         flat = category == "static"
         manager = pin.BroadPhaseManager_NaiveCollisionManager if flat else pin.TreeBroadPhaseManager_NaiveCollisionManager
         self.manager = manager(self.model, self.geom, self.data)
+
+    @cached_property
+    def bounds(self) -> tuple[F64, ...] | None:
+        """The pieces' bounds as box_overlap.Arm has them, at the placements the view was made with: their joints, box
+        centres in their own frames, then in their joints' (and rotations), half sizes, capsule radii and half
+        segments; None if a piece has none (made on first use: only the arm's static view is screened)."""
+        objs = self.geom.geometryObjects[:self.first]
+        bounds = [_local_box(o.geometry) for o in objs]
+        if any(b is None for b in bounds):
+            return None
+        placed = [o.placement for o in objs]
+        return (np.array([o.parentJoint for o in objs], dtype=np.int64), np.array([b[0] for b in bounds]),
+                np.array([m.act(b[0]) for m, b in zip(placed, bounds)]), np.array([m.rotation for m in placed]),
+                *(np.array([b[i] for b in bounds]) for i in (1, 2, 3)))
 
     def sync(self, placements: dict[int, pin.SE3], moved: int, allowed: int, held: int, n_targets: int) -> None:
         """Place the moving pieces as the body has them (`moved`: its count of placements made, so an unchanged body
@@ -337,7 +344,8 @@ class CollisionWorld:
         self._arm = _Body(kin.model, geom, kinds)
         self._arm.self_pairs = self._self_pairs(geom, home)
         self._chain = _chain(kin.model)  # the joints for box_overlap.Arm (None: not all revolute)
-        self._arm_boxes: tuple[tuple, Arm | None] = ((), None)  # (the static view's state, its pieces as boxes)
+        self._arm_boxes: tuple[_View | None, tuple, Arm | None] = (None, (), None)  # the static view, its state, its
+        #   pieces as boxes
         self.static_clearance = float(static_clearance)
         self._arm.carry_clearance, self._arm.static_clearance = float(carry_clearance), self.static_clearance
         self._arm.part_clearance = float(part_clearance)
@@ -469,7 +477,7 @@ class CollisionWorld:
     def robot_screen(self, Q: F64, check: Iterable[str] = ALL) -> np.ndarray:
         """(K,) bool for configurations Q (K, 6): True where the boxes bounding the arm's pieces, its gripper's and a held
         part's (grown by the pair's clearance) overlap neither the static boxes nor each other, so robot_collides(q,
-        check) is False; False where only robot_collides can tell. One compiled call (~1 us a configuration against
+        check) is False; False where only robot_collides can tell. One compiled call (~2 us a configuration against
         coal's ~11); it screens the static cell and the arm itself only, so a query of other categories gets all False,
         as does an arm with a piece it cannot bound."""
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, 6)
@@ -486,20 +494,20 @@ class CollisionWorld:
         if v is None or self._chain is None:
             return None
         v.sync(body.placements, body.moved, self._allowed, self._held, len(self.target_poses))
-        key = (id(v), body.moved, v.state)
-        if self._arm_boxes[0] != key:
+        key = (body.moved, v.state)
+        if self._arm_boxes[0] is not v or self._arm_boxes[1] != key:
             arm = None
             if v.bounds is not None:
-                joint, centres, rotations, *rest = v.bounds
+                joint, own, centres, rotations, *rest = v.bounds
                 centres, rotations = centres.copy(), rotations.copy()
                 for gid, pl in body.placements.items():  # the pieces moved since the view was made: fingers, held part
                     if (k := v.index.get(gid)) is not None:
-                        centres[k], rotations[k] = pl.act(v.box_centres[k]), pl.rotation
+                        centres[k], rotations[k] = pl.act(own[k]), pl.rotation
                 active = np.flatnonzero(v.active)
                 arm = Arm(*self._chain, joint, centres, rotations, *rest, np.ascontiguousarray(v.pairs[active], dtype=np.int64),
                           np.maximum(0.0, v.margin[active]))
-            self._arm_boxes = (key, arm)
-        return self._arm_boxes[1]
+            self._arm_boxes = (v, key, arm)
+        return self._arm_boxes[2]
 
     def gripper_collides(self, T_world_tcp: F64, check: Iterable[str] = ALL) -> bool:
         """Whether the gripper alone at T_world_tcp touches them (its corridor: static only)."""

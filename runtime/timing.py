@@ -84,18 +84,18 @@ def _segment_times(D: F64, v: F64, a: F64, iterations: int) -> F64:
     """trajectory()'s segment durations: each at the fastest the speed limits allow, then grown until half of each
     neighbouring blend fits in it (compiled: ~10 refinements of a 3-waypoint path cost ~0.3 ms in numpy)."""
     n, dof = D.shape
-    T, need = np.zeros(n), np.empty(n)
+    T = np.zeros(n)
     for i in range(n):
         for j in range(dof):
             T[i] = max(T[i], abs(D[i, j]) / v[j])  # cruise at the speed limit
     for _ in range(iterations):
-        _needs(D, T, a, need)
+        need = _needs(D, T, a)
         short = need > T * (1 + 1e-9)
         if not short.any():
             break
         # A lone segment's need falls as 1/T: the geometric mean lands on its fixed point at once.
         T = np.where(short, np.sqrt(T * need), T)
-    _needs(D, T, a, need)
+    need = _needs(D, T, a)
     worst = 0.0
     for i in range(n):
         worst = max(worst, need[i] / T[i])
@@ -103,20 +103,23 @@ def _segment_times(D: F64, v: F64, a: F64, iterations: int) -> F64:
 
 
 @njit(cache=True)
-def _needs(D: F64, T: F64, a: F64, need: F64) -> None:
-    """The time each segment must last so that half of each neighbouring blend fits in it (_blends' durations at the
-    segments' velocities D / T), into `need`."""
-    n, dof = D.shape
-    prev = 0.0  # the blend at segment i's start
+def _needs(D: F64, T: F64, a: F64) -> F64:
+    """The time each segment must last so that half of each neighbouring blend fits in it."""
+    b = _blends(D / T.reshape(-1, 1), a)
+    return (b[:-1] + b[1:]) / 2
+
+
+@njit(cache=True)
+def _blends(V: F64, a: F64) -> F64:
+    """Blend durations at the waypoints: the velocity change at full acceleration (rest at both ends)."""
+    n, dof = V.shape
+    b = np.zeros(n + 1)
     for i in range(n + 1):
-        b = 0.0
         for j in range(dof):
-            vi = D[i, j] / T[i] if i < n else 0.0
-            vp = D[i - 1, j] / T[i - 1] if i > 0 else 0.0
-            b = max(b, abs(vi - vp) / a[j])
-        if i > 0:
-            need[i - 1] = (prev + b) / 2
-        prev = b
+            vi = V[i, j] if i < n else 0.0
+            vp = V[i - 1, j] if i > 0 else 0.0
+            b[i] = max(b[i], abs(vi - vp) / a[j])
+    return b
 
 
 def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float) -> tuple[F64, F64, F64]:
@@ -130,14 +133,6 @@ def _check(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float)
     return W, v, a
 
 
-def _blends(V: F64, a: F64) -> F64:
-    """Blend durations at the waypoints: the velocity change at full acceleration (rest at both ends)."""
-    dV = np.empty((len(V) + 1, V.shape[1]))
-    dV[0], dV[-1] = V[0], V[-1]
-    np.subtract(V[1:], V[:-1], out=dV[1:-1])
-    return np.max(np.abs(dV) / a, axis=1)
-
-
 def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: float = 1.0) -> Trajectory:
     """The blended, time-parameterised motion through the waypoints at a fraction `speed` of the limits."""
     W, v, a = _check(waypoints, vmax, amax, speed)
@@ -148,7 +143,7 @@ def trajectory(waypoints: ArrayLike, vmax: ArrayLike, amax: ArrayLike, speed: fl
         return Trajectory(W, np.zeros((0, W.shape[1])), np.zeros(0), np.zeros(1), np.zeros(1))
     T = _segment_times(np.ascontiguousarray(D), np.ascontiguousarray(v), np.ascontiguousarray(a), _ITERATIONS)
     V = D / T[:, None]
-    b = _blends(V, a)
+    b = _blends(np.ascontiguousarray(V), np.ascontiguousarray(a))
     tau = b[0] / 2 + np.concatenate([[0.0], np.cumsum(T)])
     return Trajectory(W, V, T, b, tau)
 
