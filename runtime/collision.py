@@ -480,7 +480,9 @@ class CollisionWorld:
         check) is False; False where only robot_collides can tell. One compiled call (~2 us a configuration against
         coal's ~11); it screens the static cell and the arm itself only, so a query of other categories gets all False,
         as does an arm with a piece it cannot bound."""
-        Q = np.asarray(Q, dtype=np.float64).reshape(-1, 6)
+        Q = np.asarray(Q, dtype=np.float64)
+        if Q.ndim != 2 or Q.shape[1] != self.kin.model.nq:
+            raise InputError(f"robot_screen takes (K, {self.kin.model.nq}) joint configurations, got shape {Q.shape}")
         check = _check(check)
         if not check:
             return np.ones(len(Q), bool)

@@ -241,3 +241,14 @@ def test_motions_are_refused_where_coal_alone_refuses_them(monkeypatch):
     by_coal = [mp.checked("m", np.stack(p), ["static"]) is not None for p in pairs]
     assert screened == by_coal
     assert 10 < sum(screened) < len(pairs) - 10
+
+
+def test_the_arm_screen_refuses_what_is_not_a_batch_of_configurations():
+    from pickalo.runtime.errors import InputError
+
+    w = make_cell().world
+    for bad in (np.zeros(6), np.zeros((4, 5))):
+        with pytest.raises(InputError, match="joint configurations"):
+            w.robot_screen(bad, ["static"])
+    with pytest.raises(InputError, match="unknown collision categories"):
+        w.robot_screen(np.zeros((1, 6)), ["floor"])
