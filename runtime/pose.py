@@ -45,11 +45,11 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.config import namespace
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, cell_keys, inverse, rotation_about
+from pickalo.runtime.geometry import F64, cell_keys, rotation_about
+from pickalo.runtime.icp import ICP, NearestGrid, symmetry_twists
 from pickalo.runtime.partmodel import PartModel
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.symmetric import centre, rotation_distance
-from pickalo.runtime.symmetry import SymmetryGroup
 
 Mask = NDArray[np.bool_]
 
@@ -110,33 +110,6 @@ def _rodrigues(k: F64, angle: F64) -> F64:
     return np.eye(3) + np.sin(angle)[:, None, None] * K + (1.0 - np.cos(angle))[:, None, None] * (K @ K)
 
 
-def _exp(xi: F64) -> F64:
-    """(H, 4, 4) transforms of (H, 6) twists (rotation vector w, translation v): [exp(w), v] (scipy's Rotation costs
-    ~50 us a call of fixed overhead, and the ICP calls this every iteration)."""
-    w = xi[:, :3]
-    th = np.sqrt(np.einsum("hi,hi->h", w, w))
-    T = np.zeros((len(xi), 4, 4))
-    T[:, :3, :3] = _rodrigues(w / np.where(th < 1e-12, 1.0, th)[:, None], th)
-    T[:, :3, 3] = xi[:, 3:]
-    T[:, 3, 3] = 1.0
-    return T
-
-
-def symmetry_twists(group: SymmetryGroup) -> F64:
-    """(k, 6) unit twists (w, v) of the turns about the group's continuous axes, in the object frame: x -> R x + v
-    turning about the line through c along a is w = a, v = c x a to first order. Such a step moves no surface."""
-    return np.array([np.r_[a, np.cross(np.asarray(c.offset, dtype=np.float64), a)]
-                     for c in group.continuous for a in [np.asarray(c.axis, dtype=np.float64)]]).reshape(-1, 6)
-
-
-def without_turns(xi: F64, twists: F64) -> F64:
-    """(H, 6) ICP steps less their turns about the symmetry axes (twists from symmetry_twists; a sphere's axes
-    are orthogonal, so one projection after another is the whole)."""
-    for g in twists:
-        xi = xi - np.outer(xi[:, :3] @ g[:3], g)
-    return xi
-
-
 def _rot_to_x(n: F64) -> F64:
     """(N, 3, 3) rotations taking unit vectors n to +x (Rodrigues; antiparallel handled)."""
     x = np.array([1.0, 0.0, 0.0])
@@ -192,31 +165,6 @@ class PPFModel:
         return ((b[:, 0] * nb + b[:, 1]) * nb + b[:, 2]) * nb + b[:, 3], np.arctan2(q[:, 2], q[:, 1])
 
 
-class NearestGrid:
-    """Nearest dense surface sample of every cell of a grid around the part (obj frame):
-    a constant-time stand-in for a KD-tree query in the ICP loop."""
-
-    def __init__(self, points: F64, cells: int, margin: float) -> None:
-        lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
-        self.res = float((hi - lo).max() / cells)
-        self.lo = lo
-        self.shape = np.ceil((hi - lo) / self.res).astype(int) + 1
-        g = np.stack(np.meshgrid(*[np.arange(n) for n in self.shape], indexing="ij"), -1).reshape(-1, 3)
-        _, idx = cKDTree(points).query(lo + (g + 0.5) * self.res)
-        self.index = idx.astype(np.int32)  # flat, C order
-        self.points = points
-        self._top = (self.shape - 1).astype(np.float64)
-        self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], np.float64)
-
-    def lookup(self, x: F64) -> NDArray[np.int32]:
-        """Index of the nearest sample of points x (..., 3); beyond the grid, of its border cell. (In floats: the
-        cell numbers are exact integers there, and the ICP calls this every iteration.)"""
-        c = (x - self.lo) / self.res
-        np.maximum(c, 0.0, out=c)
-        np.minimum(c, self._top, out=c)
-        return np.take(self.index, (np.floor(c, out=c) @ self._strides).astype(np.intp))
-
-
 def principal_turns(model: PartModel) -> F64:
     """(9, 4, 4) turns by 90, 180 and 270 degrees about the part's principal axes through its centroid."""
     axes = np.asarray(model.mesh.principal_inertia_vectors) if model.mesh.is_watertight else np.eye(3)
@@ -233,10 +181,6 @@ class GeometricPoseEstimator:
         self.model, self.cfg, self.seed = model, cfg, seed
         self.ppf = PPFModel(model, cfg.ppf, seed)
         pts, nrm = model.surface_samples(int(cfg.icp.model_points), seed + 1)
-        self.icp_samples = np.concatenate([pts, nrm], axis=1)  # (M, 6): point and normal, one gather in the ICP
-        self.grid = NearestGrid(pts, int(cfg.grid_cells), cfg.icp.max_distance * model.diameter)
-        self.turn_twists = symmetry_twists(model.symmetry)  # the ICP's steps along these do not count to its convergence
-        self.reach = float(np.linalg.norm(np.asarray(model.mesh.vertices), axis=1).max())  # m, the model's farthest point
         self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
         try:
             self.prior_min_score = float(cfg.prior_min_score)
@@ -247,11 +191,16 @@ class GeometricPoseEstimator:
         except (TypeError, ValueError) as e:
             raise ConfigError(f"perception.pose.coarse_min_score={cfg.coarse_min_score!r}: a score (-inf: every mask's final ICP)") from e
         try:
-            self.converged = float(cfg.icp.converged)  # m
+            converged = float(cfg.icp.converged)  # m
         except (TypeError, ValueError) as e:
             raise ConfigError(f"perception.pose.icp.converged={cfg.icp.converged!r}: a distance in m (0: every iteration)") from e
-        if not self.converged >= 0:
-            raise ConfigError(f"perception.pose.icp.converged must be a distance >= 0 m (0: every iteration), got {self.converged}")
+        if not converged >= 0:
+            raise ConfigError(f"perception.pose.icp.converged must be a distance >= 0 m (0: every iteration), got {converged}")
+        max_d = cfg.icp.max_distance * model.diameter
+        self.refiner = ICP(np.concatenate([pts, nrm], axis=1), NearestGrid(pts, int(cfg.grid_cells), max_d),
+                           symmetry_twists(model.symmetry),  # the ICP's steps along these do not count to its convergence
+                           float(np.linalg.norm(np.asarray(model.mesh.vertices), axis=1).max()),  # m, the farthest point
+                           max_d, float(cfg.icp.trim), float(cfg.icp.damping), converged)
 
     # -- the observed cloud ------------------------------------------------------------
     def observed(self, depth: NDArray[np.float32], K: F64, mask: Mask) -> F64:
@@ -349,53 +298,12 @@ class GeometricPoseEstimator:
         return [reps[i] for i in best]
 
     # -- refinement and scoring ------------------------------------------------------------
-    def step_size(self, xi: F64) -> F64:
-        """(H,) m: how far an ICP step (H, 6) moves a model point at most, its turn about a continuous symmetry axis
-        left out (that moves no surface: on a symmetric part the ICP wanders along it and never settles)."""
-        x = without_turns(xi, self.turn_twists)
-        return np.linalg.norm(x[:, 3:], axis=1) + np.linalg.norm(x[:, :3], axis=1) * self.reach
-
     def icp(self, P: F64, T_cam_obj: F64, iterations: int) -> F64:
-        """Trimmed point-to-plane ICP of observed points P (cam frame) from one pose (4, 4) or
-        several at once (H, 4, 4), all hypotheses in the same array operations; returns T_cam_obj.
-
-        Correspondences: the nearest model sample (grid lookup) within `max_distance`, on the
-        side of the model the camera sees, the `trim` nearest kept. Each step solves the
-        Gauss-Newton normal equations of the rows J = [x x n, n] with Marquardt damping, so
-        directions the view leaves unconstrained (sliding on a face) take small steps. It stops once
-        a step moves no model point farther than `icp.converged` (step_size).
-        """
-        c = self.cfg.icp
-        single = np.ndim(T_cam_obj) == 2
-        T_oc = inverse(np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4))
-        max_d = c.max_distance * self.model.diameter
-        H, N = len(T_oc), len(P)
-        rows, diag = np.arange(H), np.arange(6)
-        J = np.empty((H, N, 6))  # rows [x x n, n]
-        for _ in range(iterations):
-            X = P @ T_oc[:, :3, :3].transpose(0, 2, 1) + T_oc[:, None, :3, 3]
-            qn = np.take(self.icp_samples, self.grid.lookup(X), axis=0)
-            n = qn[..., 3:]
-            r = X - qn[..., :3]
-            d2 = np.einsum("hni,hni->hn", r, r)
-            ok = (d2 < max_d * max_d) & (np.einsum("hni,hni->hn", n, T_oc[:, None, :3, 3] - X) > 0)
-            count = ok.sum(axis=1)
-            k = np.minimum(np.maximum((c.trim * count).astype(int), 1), N) - 1
-            thr = np.sort(np.where(ok, d2, np.inf), axis=1)[rows, k]
-            w = (ok & (d2 <= thr[:, None]) & (count[:, None] >= 6)).astype(np.float64)
-            J[..., :3] = _cross(X, n)
-            J[..., 3:] = n
-            Jw = J * w[..., None]
-            A = Jw.transpose(0, 2, 1) @ J
-            b = (Jw.transpose(0, 2, 1) @ np.einsum("hni,hni->hn", r, n)[..., None])[..., 0]
-            A[:, diag, diag] *= 1.0 + c.damping
-            A[:, diag, diag] += 1e-12
-            xi = np.linalg.solve(A, -b[..., None])[..., 0]
-            T_oc = _exp(xi) @ T_oc
-            if self.step_size(xi).max() < self.converged:
-                break
-        T = inverse(T_oc)
-        return T[0] if single else T
+        """Trimmed point-to-plane ICP (runtime/icp.py) of observed points P (cam frame) from one pose (4, 4) or
+        several at once (H, 4, 4); returns T_cam_obj. Correspondences: the nearest model sample (grid lookup) within
+        `max_distance`, on the side of the model the camera sees, the `trim` nearest kept."""
+        T, _ = self.refiner.refine(P, np.asarray(T_cam_obj, dtype=np.float64).reshape(-1, 4, 4), iterations)
+        return T[0] if np.ndim(T_cam_obj) == 2 else T
 
     def scores(self, T_cam_obj: F64, depth: NDArray[np.float32], K: F64, mask: Mask,
                box: tuple[int, int, int, int]) -> list[dict[str, float]]:

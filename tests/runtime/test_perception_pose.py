@@ -9,6 +9,7 @@ import synthetic_bin as sb
 from pickalo.runtime.depth import DepthInput, make_depth_estimator
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import inverse, random_rotation, rotation_about, rotation_angle, transform
+from pickalo.runtime.icp import step_sizes
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.symmetric import align, pose_error, rotation_distance
 from pickalo.runtime.symmetry import ContinuousAxis, SymmetryGroup
@@ -194,12 +195,14 @@ def test_a_mask_no_coarse_hypothesis_fits_gets_no_estimate_without_the_final_icp
 def test_the_icp_step_exponential_is_the_rotation_vector_rotation():
     from scipy.spatial.transform import Rotation
 
-    from pickalo.runtime.pose import _exp
+    from pickalo.runtime.icp import exp_twist
 
     xi = np.random.default_rng(0).normal(size=(50, 6)) * [1.0, 1.0, 1.0, 0.01, 0.01, 0.01]
     xi[0] = 0.0  # no turn at all
     xi[1, :3] = [1e-13, 0.0, 0.0]  # below the cutoff
-    T = _exp(xi)
+    T = np.full((50, 4, 4), np.nan)
+    for x, out in zip(xi, T):
+        exp_twist(x, out)
     assert np.allclose(T[:, :3, :3], Rotation.from_rotvec(xi[:, :3]).as_matrix(), atol=1e-12)
     assert np.array_equal(T[:, :3, 3], xi[:, 3:]) and np.array_equal(T[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (50, 1)))
 
@@ -211,23 +214,22 @@ def test_an_icp_step_counts_what_it_moves_the_part_less_its_turn_about_a_symmetr
     model = sb.sample_model("part_b")
     off = np.array([0.0, 0.0, 0.01])
     shifted = sb.PartModel("b_offset", model.mesh, SymmetryGroup((), (ContinuousAxis((0.0, 0.0, 1.0), tuple(off)),)))
-    est = make_pose_estimator(shifted, sb.perception_cfg().pose)
+    icp = make_pose_estimator(shifted, sb.perception_cfg().pose).refiner
     reach = np.linalg.norm(model.mesh.vertices, axis=1).max()
+    assert icp.reach == pytest.approx(reach)
     turn = np.r_[0.0, 0.0, 0.3, np.cross(off, [0.0, 0.0, 0.3])]  # w = 0.3 a, v = c x w
     slide = np.r_[0.0, 0.0, 0.0, 0.003, -0.004, 0.0]
     tilt = np.r_[0.02, 0.0, 0.0, 0.0, 0.0, 0.0]
-    size = est.step_size(np.stack([turn, slide, tilt, turn + slide]))
+    size = step_sizes(np.stack([turn, slide, tilt, turn + slide]), icp.twists, icp.reach)
     assert size == pytest.approx([0.0, 0.005, 0.02 * reach, 0.005], abs=1e-12)
-    plain = make_pose_estimator(sb.sample_model("part_c"), sb.perception_cfg().pose)
-    assert plain.step_size(turn[None])[0] > 0.3 * 0.01
+    plain = make_pose_estimator(sb.sample_model("part_c"), sb.perception_cfg().pose).refiner
+    assert step_sizes(turn[None], plain.twists, plain.reach)[0] > 0.3 * 0.01
 
 
 def test_the_icp_of_a_symmetric_part_settles_before_its_iteration_cap():
     """Part B's ICP used to wander about the axis (steps of ~0.02 rad that move no surface) and run every iteration.
     From a pose 2 deg and 1.5 mm off, on noise-free depth, it now stops early, within 0.1 mm and 0.2 deg of where the
     full 60 iterations take it, and nearer the truth than it started."""
-    import pickalo.runtime.pose as pose
-
     model = sb.sample_model("part_b")
     rng = np.random.default_rng(3)
     scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 6, rng))
@@ -238,19 +240,45 @@ def test_the_icp_of_a_symmetric_part_settles_before_its_iteration_cap():
     nudge[:3, 3] += [0.0015, 0.0, 0.0]
     est = make_pose_estimator(model, sb.perception_cfg().pose)
     P = est.observed(v.depth, v.K, v.mask(i))
-    steps = []
-    exp = pose._exp
-    pose._exp = lambda xi: steps.append(1) or exp(xi)
-    try:
-        T = est.icp(P, truth @ nudge, 60)
-        n = len(steps)
-        est.converged = 0.0  # never settles: every iteration
-        T_full = est.icp(P, truth @ nudge, 60)
-    finally:
-        pose._exp = exp
-    assert n < 30 and len(steps) == n + 60, (n, len(steps))
+    (T,), n = est.refiner.refine(P, (truth @ nudge)[None], 60)
+    est.refiner.converged = 0.0  # never settles: every iteration
+    (T_full,), n_full = est.refiner.refine(P, (truth @ nudge)[None], 60)
+    assert n < 30 and n_full == 60, (n, n_full)
     re, te = pose_error(T, T_full, model.symmetry, model.centroid)
     assert te < 1e-4 and np.rad2deg(re) < 0.2, (te, np.rad2deg(re))
     re0, te0 = pose_error(truth @ nudge, truth, model.symmetry, model.centroid)
     re, te = pose_error(T, truth, model.symmetry, model.centroid)
     assert te < 0.8 * te0 and re < 0.5 * re0, (te, te0, np.rad2deg(re), np.rad2deg(re0))
+
+
+def test_the_icp_trims_the_farthest_correspondences_and_refines_several_starts_at_once():
+    """Part C seen noise-free, its points joined by 4 % stray ones 8 mm in front of its surface (a neighbour's edge
+    in its mask): from three starts (3 deg / 2 mm off) refined together, each lands within 0.1 mm and 0.3 deg of the
+    truth with the recipe's trim (0.95: the stray points are the farthest), and with every correspondence kept each
+    stays more than twice as far off."""
+    model = sb.sample_model("part_c")
+    rng = np.random.default_rng(5)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 4, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng, noise=0.0)
+    i = int(np.argmax(v.visib))
+    truth = inverse(v.T_world_cam) @ scene.poses[i]
+    est = make_pose_estimator(model, sb.perception_cfg().pose)
+    P = est.observed(v.depth, v.K, v.mask(i))
+    stray = P[rng.choice(len(P), len(P) // 25, replace=False)]
+    P = np.concatenate([P, stray * (1.0 - 0.008 / np.linalg.norm(stray, axis=1))[:, None]])
+    starts = np.stack([truth @ transform(rotation_angle_axis(rng), rng.normal(size=3) * 0.002 / np.sqrt(3)) for _ in range(3)])
+    errors = {}
+    for trim in (0.95, 1.0):
+        est.refiner.trim = trim
+        T, _ = est.refiner.refine(P, starts, 40)
+        errors[trim] = np.array([pose_error(t, truth, model.symmetry, model.centroid) for t in T])
+    re, te = errors[0.95].T
+    assert (te < 1e-4).all() and (np.rad2deg(re) < 0.3).all(), errors[0.95]
+    assert errors[1.0][:, 1].min() > 2 * te.max(), errors
+
+
+def rotation_angle_axis(rng: np.random.Generator) -> np.ndarray:
+    """A 3 deg turn about a random axis."""
+    from pickalo.runtime.geometry import axis_angle
+
+    return axis_angle(rng.normal(size=3), np.deg2rad(3.0))
