@@ -3,15 +3,15 @@
 `geometric`, per instance mask:
 1. the segmented cloud: mask (eroded: border pixels mix two surfaces) x valid depth, depth
    outliers dropped; normals by PCA over each point's nearest observed neighbours;
-2. coarse poses by point-pair-feature voting (Drost et al. 2010): model pairs hashed by the
+2. coarse poses by point-pair-feature voting (Drost et al. 2010; compiled, runtime/ppf.py): model pairs hashed by the
    quantised feature (|d|, angle(n1, d), angle(n2, d), angle(n1, n2)); every scene pair of a
    reference point votes for (model point, alpha), one vote per matching model pair, at most
    `max_matches` of them per key (a strided subset: the coplanar pairs of a flat part share
    a few huge keys);
 3. the voted poses are clustered modulo the symmetry group (equivalent rotations are one
    hypothesis, so the hypothesis budget is not spent on aliases) and the best few refined
-   together by trimmed point-to-plane ICP (model points facing away from the camera are not
-   matched);
+   together by trimmed point-to-plane ICP (compiled, runtime/icp.py; model points facing away from the camera
+   are not matched);
 4. each refined pose is scored by depth consistency: the model is ray cast at the pose over
    the mask's box and compared with the observed depth: `fit` (mask pixels the model
    explains) minus `front_weight` x `front` (model surface in front of the observed surface,
@@ -48,6 +48,7 @@ from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, cell_keys, rotation_about
 from pickalo.runtime.icp import ICP, NearestGrid, symmetry_twists
 from pickalo.runtime.partmodel import PartModel
+from pickalo.runtime.ppf import PPFModel
 from pickalo.runtime.render import pixel_rays
 from pickalo.runtime.symmetric import centre, rotation_distance
 
@@ -102,69 +103,6 @@ def voxel_subsample(points: F64, size: float, normals: F64 | None = None) -> NDA
     return np.sort(first)
 
 
-def _rodrigues(k: F64, angle: F64) -> F64:
-    """(N, 3, 3) rotations about unit axes k (N, 3) by angles (N,)."""
-    K = np.zeros((len(k), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    return np.eye(3) + np.sin(angle)[:, None, None] * K + (1.0 - np.cos(angle))[:, None, None] * (K @ K)
-
-
-def _rot_to_x(n: F64) -> F64:
-    """(N, 3, 3) rotations taking unit vectors n to +x (Rodrigues; antiparallel handled)."""
-    x = np.array([1.0, 0.0, 0.0])
-    axis = _cross(n, x[None])
-    s = np.linalg.norm(axis, axis=1)
-    c = n[:, 0]
-    k = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], np.array([0.0, 0.0, 1.0]))
-    return _rodrigues(k, np.arctan2(s, c))
-
-
-def _cross(a: F64, b: F64) -> F64:
-    """Cross product over the last axis of (..., 3) arrays (np.cross is several times slower)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
-def _angle(a: F64, b: F64) -> F64:
-    return np.arctan2(np.linalg.norm(_cross(a, b), axis=-1), np.einsum("ij,ij->i", a, b))
-
-
-class PPFModel:
-    """The part's point-pair features, hashed: sorted keys with (model point, alpha_m)."""
-
-    def __init__(self, model: PartModel, cfg: Any, seed: int = 0) -> None:
-        self.d_step = cfg.distance_step * model.diameter
-        self.n_angle = int(cfg.angle_bins)
-        self.a_step = 2 * np.pi / self.n_angle
-        pts, nrm = model.surface_samples(40000, seed)
-        keep = voxel_subsample(pts, self.d_step, nrm)
-        if len(keep) > cfg.model_points:
-            keep = np.random.default_rng(seed).choice(keep, int(cfg.model_points), replace=False)
-        self.points, self.normals = pts[keep], nrm[keep]
-        self.R_to_x = _rot_to_x(self.normals)
-        m = len(self.points)
-        i, j = np.nonzero(~np.eye(m, dtype=bool))
-        keys, alpha = self.features(self.points, self.normals, self.R_to_x, i, j)
-        order = np.argsort(keys, kind="stable")
-        self.keys, self.ref, self.alpha = keys[order], i[order].astype(np.int32), alpha[order]
-
-    def features(self, p: F64, n: F64, R: F64, i: NDArray, j: NDArray) -> tuple[NDArray[np.int64], F64]:
-        """Hash keys of pairs (i, j) and their alpha (angle of p_j about x once p_i, n_i are aligned)."""
-        d = p[j] - p[i]
-        nb = self.n_angle // 2 + 1
-        f = np.stack(
-            [np.linalg.norm(d, axis=1) / self.d_step, _angle(n[i], d) / self.a_step, _angle(n[j], d) / self.a_step, _angle(n[i], n[j]) / self.a_step],
-            axis=1,
-        )
-        q = np.einsum("nij,nj->ni", R[i], d)
-        b = np.minimum(np.floor(f).astype(np.int64), [np.iinfo(np.int64).max // nb**3, nb - 1, nb - 1, nb - 1])
-        return ((b[:, 0] * nb + b[:, 1]) * nb + b[:, 2]) * nb + b[:, 3], np.arctan2(q[:, 2], q[:, 1])
-
-
 def principal_turns(model: PartModel) -> F64:
     """(9, 4, 4) turns by 90, 180 and 270 degrees about the part's principal axes through its centroid."""
     axes = np.asarray(model.mesh.principal_inertia_vectors) if model.mesh.is_watertight else np.eye(3)
@@ -179,7 +117,11 @@ class GeometricPoseEstimator:
     def __init__(self, model: PartModel, cfg: Any, seed: int = 0) -> None:
         cfg = namespace(cfg)
         self.model, self.cfg, self.seed = model, cfg, seed
-        self.ppf = PPFModel(model, cfg.ppf, seed)
+        pts, nrm = model.surface_samples(40000, seed)
+        keep = voxel_subsample(pts, cfg.ppf.distance_step * model.diameter, nrm)
+        if len(keep) > cfg.ppf.model_points:
+            keep = np.random.default_rng(seed).choice(keep, int(cfg.ppf.model_points), replace=False)
+        self.ppf = PPFModel(pts[keep], nrm[keep], cfg.ppf, model.diameter)
         pts, nrm = model.surface_samples(int(cfg.icp.model_points), seed + 1)
         self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
         try:
@@ -225,50 +167,14 @@ class GeometricPoseEstimator:
     # -- coarse hypotheses ---------------------------------------------------------------
     def vote(self, P: F64) -> tuple[F64, NDArray[np.float64]]:
         """Coarse poses T_cam_obj (M, 4, 4), with their vote mass, from point-pair-feature voting."""
-        ppf, c = self.ppf, self.cfg.ppf
+        c = self.cfg.ppf
         rng = np.random.default_rng(self.seed)
-        S = P[voxel_subsample(P, ppf.d_step)]
+        S = P[voxel_subsample(P, self.ppf.d_step)]
         if len(S) > c.scene_points:
             S = S[np.sort(rng.choice(len(S), int(c.scene_points), replace=False))]
         N = pca_normals(P, S, int(c.normal_neighbours))
-        Rs = _rot_to_x(N)
         refs = np.sort(rng.choice(len(S), min(int(c.refs), len(S)), replace=False))
-        ri, sj = np.meshgrid(refs, np.arange(len(S)), indexing="ij")
-        ri, sj = ri.ravel(), sj.ravel()
-        near = (ri != sj) & (np.linalg.norm(S[sj] - S[ri], axis=1) <= self.model.diameter)
-        ri, sj = ri[near], sj[near]
-        keys, alpha_s = ppf.features(S, N, Rs, ri, sj)
-        lo = np.searchsorted(ppf.keys, keys, "left")
-        hi = np.searchsorted(ppf.keys, keys, "right")
-        span = hi - lo
-        cnt = np.minimum(span, int(c.max_matches))
-        total = int(cnt.sum())
-        if total == 0:
-            return np.zeros((0, 4, 4)), np.zeros(0)
-        pair = np.repeat(np.arange(len(keys)), cnt)
-        k = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        entry = lo[pair] + (k * span[pair]) // cnt[pair]
-        w = np.ones(total)
-        alpha = alpha_s[pair] - ppf.alpha[entry]
-        a_bin = np.floor((alpha + np.pi) / ppf.a_step).astype(np.int64) % ppf.n_angle
-        ref_local = np.searchsorted(refs, ri[pair])
-        m = len(ppf.points)
-        acc = np.bincount((ref_local * m + ppf.ref[entry]) * ppf.n_angle + a_bin, weights=w, minlength=len(refs) * m * ppf.n_angle)
-        acc = acc.reshape(len(refs), m * ppf.n_angle)
-        n_peaks = int(c.peaks_per_ref)
-        top = np.argpartition(-acc, n_peaks - 1, axis=1)[:, :n_peaks]
-        # Each peak (reference r, model point mi, angle a): the scene's r taken to the origin with its normal on +x,
-        # turned by a about x, is the model's mi taken there the same way: R = Rs[r]^T Rx(a) R_to_x[mi].
-        r = np.repeat(refs, n_peaks)
-        mi, ab = np.divmod(top.ravel(), ppf.n_angle)
-        a = (ab + 0.5) * ppf.a_step - np.pi
-        Rx = np.zeros((len(a), 3, 3))
-        Rx[:, 0, 0] = 1.0
-        Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
-        poses = np.tile(np.eye(4), (len(a), 1, 1))
-        poses[:, :3, :3] = Rs[r].transpose(0, 2, 1) @ Rx @ ppf.R_to_x[mi]
-        poses[:, :3, 3] = S[r] - np.einsum("nij,nj->ni", poses[:, :3, :3], ppf.points[mi])
-        return poses, acc[np.repeat(np.arange(len(refs)), n_peaks), top.ravel()]
+        return self.ppf.poses(S, N, refs)
 
     def cluster(self, poses: F64, votes: NDArray, n: int) -> list[F64]:
         """The best n poses (by votes), distinct modulo the symmetry group."""

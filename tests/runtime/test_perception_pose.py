@@ -282,3 +282,32 @@ def rotation_angle_axis(rng: np.random.Generator) -> np.ndarray:
     from pickalo.runtime.geometry import axis_angle
 
     return axis_angle(rng.normal(size=3), np.deg2rad(3.0))
+
+
+def test_a_point_pair_is_keyed_by_its_quantised_distance_and_angles():
+    """p_i at the origin facing +z, p_j 2.5 distance steps along +x facing +x: |d| in bin 2, angle(n_i, d) = 90 deg,
+    angle(n_j, d) = 0, angle(n_i, n_j) = 90 deg; with 12 bins of 30 deg over 2 pi (7 over [0, pi]) the key is
+    ((2 * 7 + 3) * 7 + 0) * 7 + 3. Its alpha: p_j about x once n_i lies on +x (p_j goes to -z): -90 deg."""
+    from types import SimpleNamespace
+
+    from pickalo.runtime.ppf import PPFModel
+
+    cfg = SimpleNamespace(distance_step=0.1, angle_bins=12, max_matches=100, peaks_per_ref=1)
+    ppf = PPFModel(np.array([[0.0, 0.0, 0.0], [0.025, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), cfg, 0.1)
+    first = ppf.ref == 0
+    assert ppf.keys[first].tolist() == [((2 * 7 + 3) * 7 + 0) * 7 + 3]
+    assert ppf.alpha[first][0] == pytest.approx(-np.pi / 2)
+
+
+def test_the_part_s_own_points_moved_vote_for_where_they_were_moved():
+    """Part C's PPF samples turned and moved by a known pose are a noise-free scene: the best-voted coarse pose lies
+    within one angle bin (12 deg) and one distance step (4 mm) of it."""
+    model = sb.sample_model("part_c")
+    est = make_pose_estimator(model, sb.perception_cfg().pose)
+    ppf, rng = est.ppf, np.random.default_rng(4)
+    T = transform(random_rotation(rng), [0.02, -0.01, 0.5])
+    S, N = ppf.points @ T[:3, :3].T + T[:3, 3], ppf.normals @ T[:3, :3].T
+    poses, votes = ppf.poses(S, N, np.sort(rng.choice(len(S), 10, replace=False)))
+    assert poses.shape == (10 * ppf.peaks, 4, 4) and votes.shape == (10 * ppf.peaks,)
+    re, te = pose_error(poses[np.argmax(votes)], T, model.symmetry, model.centroid)
+    assert np.rad2deg(re) < 360 / ppf.n_angle and te < ppf.d_step, (np.rad2deg(re), te)
