@@ -81,6 +81,14 @@ def backproject(depth: NDArray[np.float32], K: F64, v: NDArray, u: NDArray) -> F
     return pixel_rays(K, np.stack([u, v], axis=1)) * z[:, None]
 
 
+def mask_box(mask: Mask, margin: int) -> tuple[int, int, int, int]:
+    """A non-empty mask's pixel box (u0, v0, u1, v1; u1, v1 exclusive) grown by `margin`, within the image."""
+    (v,) = np.nonzero(mask.any(axis=1))
+    (u,) = np.nonzero(mask.any(axis=0))
+    (h, w) = mask.shape
+    return max(u[0] - margin, 0), max(v[0] - margin, 0), min(u[-1] + margin + 1, w), min(v[-1] + margin + 1, h)
+
+
 def pca_normals(points: F64, queries: F64, k: int) -> F64:
     """Unit normals at `queries` from the k nearest `points`, oriented toward the camera (origin)."""
     k = min(k, len(points))
@@ -147,13 +155,16 @@ class GeometricPoseEstimator:
     # -- the observed cloud ------------------------------------------------------------
     def observed(self, depth: NDArray[np.float32], K: F64, mask: Mask) -> F64:
         e = int(self.cfg.mask_erode)
-        m = mask.astype(np.uint8)
+        if not mask.any():
+            return np.zeros((0, 3))
+        u0, v0, u1, v1 = mask_box(mask, e + 1)  # the work on the mask's box alone: a mask is ~1 % of the image
+        m, valid = mask[v0:v1, u0:u1].astype(np.uint8), depth[v0:v1, u0:u1] > 0
         if e > 0:
             eroded = cv2.erode(m, np.ones((2 * e + 1, 2 * e + 1), np.uint8))
-            if np.count_nonzero(eroded & (depth > 0)) >= self.cfg.min_points:
+            if np.count_nonzero(eroded & valid) >= self.cfg.min_points:
                 m = eroded
-        v, u = np.nonzero(m.astype(bool) & (depth > 0))
-        P = backproject(depth, K, v, u)
+        v, u = np.nonzero(m.astype(bool) & valid)
+        P = backproject(depth, K, v + v0, u + u0)
         if len(P) == 0:
             return P
         z = P[:, 2]
@@ -231,10 +242,8 @@ class GeometricPoseEstimator:
         return [{"fit": float(f), "front": float(b), "score": float(f - s.front_weight * b)} for f, b in zip(fit, front)]
 
     def box(self, mask: Mask) -> tuple[int, int, int, int]:
-        """The mask's pixel box grown by score.margin_px (u0, v0, u1, v1), what a pose is scored over."""
-        v, u = np.nonzero(mask)
-        g, (h, w) = int(self.cfg.score.margin_px), mask.shape
-        return max(u.min() - g, 0), max(v.min() - g, 0), min(u.max() + g + 1, w), min(v.max() + g + 1, h)
+        """The mask's pixel box grown by score.margin_px, what a pose is scored over."""
+        return mask_box(mask, int(self.cfg.score.margin_px))
 
     def from_prior(self, P: F64, depth: NDArray[np.float32], K: F64, mask: Mask, box: tuple[int, int, int, int],
                    priors: F64 | None) -> tuple[F64, dict[str, float]] | None:
