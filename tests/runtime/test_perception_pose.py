@@ -8,7 +8,7 @@ import synthetic_bin as sb
 
 from pickalo.runtime.depth import DepthInput, make_depth_estimator
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import inverse, random_rotation, rotation_about, rotation_angle, transform
+from pickalo.runtime.geometry import axis_angle, inverse, random_rotation, rotation_about, rotation_angle, transform
 from pickalo.runtime.icp import step_sizes
 from pickalo.runtime.pose import make_pose_estimator
 from pickalo.runtime.symmetric import align, pose_error, rotation_distance
@@ -226,20 +226,26 @@ def test_an_icp_step_counts_what_it_moves_the_part_less_its_turn_about_a_symmetr
     assert step_sizes(turn[None], plain.twists, plain.reach)[0] > 0.3 * 0.01
 
 
+def most_visible(name: str, parts: int, seed: int) -> tuple:
+    """A pile of `parts` sample parts seen noise-free: the model, the observed cloud of the most visible one (cam
+    frame), its true T_cam_obj, and the generator, to go on with."""
+    model = sb.sample_model(name)
+    rng = np.random.default_rng(seed)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, parts, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng, noise=0.0)
+    i = int(np.argmax(v.visib))
+    P = make_pose_estimator(model, sb.perception_cfg().pose).observed(v.depth, v.K, v.mask(i))
+    return model, P, inverse(v.T_world_cam) @ scene.poses[i], rng
+
+
 def test_the_icp_of_a_symmetric_part_settles_before_its_iteration_cap():
     """Part B's ICP used to wander about the axis (steps of ~0.02 rad that move no surface) and run every iteration.
     From a pose 2 deg and 1.5 mm off, on noise-free depth, it now stops early, within 0.1 mm and 0.2 deg of where the
     full 60 iterations take it, and nearer the truth than it started."""
-    model = sb.sample_model("part_b")
-    rng = np.random.default_rng(3)
-    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 6, rng))
-    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng, noise=0.0)
-    i = int(np.argmax(v.visib))
-    truth = inverse(v.T_world_cam) @ scene.poses[i]
+    model, P, truth, _ = most_visible("part_b", 6, 3)
     nudge = rotation_about([1.0, 0.0, 0.0], np.deg2rad(2.0), model.centroid)
     nudge[:3, 3] += [0.0015, 0.0, 0.0]
     est = make_pose_estimator(model, sb.perception_cfg().pose)
-    P = est.observed(v.depth, v.K, v.mask(i))
     (T,), n = est.refiner.refine(P, (truth @ nudge)[None], 60)
     est.refiner.converged = 0.0  # never settles: every iteration
     (T_full,), n_full = est.refiner.refine(P, (truth @ nudge)[None], 60)
@@ -256,17 +262,12 @@ def test_the_icp_trims_the_farthest_correspondences_and_refines_several_starts_a
     in its mask): from three starts (3 deg / 2 mm off) refined together, each lands within 0.1 mm and 0.3 deg of the
     truth with the recipe's trim (0.95: the stray points are the farthest), and with every correspondence kept each
     stays more than twice as far off."""
-    model = sb.sample_model("part_c")
-    rng = np.random.default_rng(5)
-    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 4, rng))
-    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng, noise=0.0)
-    i = int(np.argmax(v.visib))
-    truth = inverse(v.T_world_cam) @ scene.poses[i]
+    model, P, truth, rng = most_visible("part_c", 4, 5)
     est = make_pose_estimator(model, sb.perception_cfg().pose)
-    P = est.observed(v.depth, v.K, v.mask(i))
     stray = P[rng.choice(len(P), len(P) // 25, replace=False)]
     P = np.concatenate([P, stray * (1.0 - 0.008 / np.linalg.norm(stray, axis=1))[:, None]])
-    starts = np.stack([truth @ transform(rotation_angle_axis(rng), rng.normal(size=3) * 0.002 / np.sqrt(3)) for _ in range(3)])
+    starts = np.stack([truth @ transform(axis_angle(rng.normal(size=3), np.deg2rad(3.0)), rng.normal(size=3) * 0.002 / np.sqrt(3))
+                       for _ in range(3)])
     errors = {}
     for trim in (0.95, 1.0):
         est.refiner.trim = trim
@@ -275,13 +276,6 @@ def test_the_icp_trims_the_farthest_correspondences_and_refines_several_starts_a
     re, te = errors[0.95].T
     assert (te < 1e-4).all() and (np.rad2deg(re) < 0.3).all(), errors[0.95]
     assert errors[1.0][:, 1].min() > 2 * te.max(), errors
-
-
-def rotation_angle_axis(rng: np.random.Generator) -> np.ndarray:
-    """A 3 deg turn about a random axis."""
-    from pickalo.runtime.geometry import axis_angle
-
-    return axis_angle(rng.normal(size=3), np.deg2rad(3.0))
 
 
 def test_a_point_pair_is_keyed_by_its_quantised_distance_and_angles():
