@@ -67,7 +67,8 @@ perceive:                # per view, in the masked-time worker
   max_instances: 60      # masks (the most prominent first: perception.instances.ring) sent to the pose estimator; fewer give too few
                          #   validated targets in a full bin (each must be seen in two views in a row): with 30,
                          #   about 25 targets, and every grasp in their top 18% often collides (early exits ~20%).
-                         #   ~37 ms each; masked time hides a job that ends before the pick it overlaps (~5 s).
+                         #   ~20 ms each (~37 before session 30); masked time hides a job that ends before the pick it
+                         #   overlaps (~3.2 s of motion).
                          #   Also for a frame the robot stands still for: 20 there gave its plan ~1.8 s sooner but
                          #   early exits in 22-45 % of such frames (1-3 % with 60), as much time lost again
                          #   (part B, 30 min, Mask R-CNN: 17 of 27 early exits)

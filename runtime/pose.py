@@ -24,7 +24,7 @@
 With priors (poses the caller already trusts: the pose buffer's tracks that two views
 confirmed), a mask that covers a prior's centroid is first refined from the best-scoring
 such prior by the final ICP alone, and kept if that scores at least `prior_min_score`:
-~12 ms instead of ~55 ms per mask, about as accurate as from scratch (each view still fits
+~2 ms instead of ~15 ms per mask, about as accurate as from scratch (each view still fits
 its own depth). Otherwise it is estimated from scratch.
 
 The `PoseEstimator` protocol takes the plain arrays of one view, so a SAM-6D PEM port

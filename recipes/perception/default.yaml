@@ -72,8 +72,8 @@ pose:
                          #   most +0.02 at p90; 73 masks ended below min_score (31 % of the estimator's time), 59 of them below
                          #   0.1 coarse; of the 150 kept, 1 was (0.007 -> 0.315)
   prior_min_score: 0.5   # a mask the pose buffer's confirmed track explains (it covers the track's centroid) is refined
-                         #   from the track's pose alone (the final ICP: ~12 ms instead of ~55) if that scores at least
-                         #   this, else estimated from scratch (inf: always from scratch). Part B, a full bin: 33 of 60 masks
+                         #   from the track's pose alone (the final ICP: ~2 ms instead of ~15; ~12 and ~55 before session
+                         #   30) if that scores at least this, else estimated from scratch (inf: always from scratch). Part B, a full bin: 33 of 60 masks
                          #   had such a track; from it 0.2-3.3 mm and 0.5-3.5 deg off the truth, from scratch 0.2-2.0 mm
                          #   and 0.2-3.0 deg; of 4 the voting got wrong (flipped, 20 mm off) 1 came out right, 3 scored
                          #   below and went from scratch. Default perception, 10 min: job compute p50 3.9 -> 2.9 s
