@@ -463,8 +463,8 @@ def warm() -> None:
 
 
 @njit(cache=True)
-def _rotate(axis: F64, angle: float, out: F64) -> None:
-    """The rotation by `angle` about the unit `axis` (Rodrigues)."""
+def rotate(axis: F64, angle: float, out: F64) -> None:
+    """`out` (3, 3): the rotation by `angle` about the unit `axis` (Rodrigues), compiled (the ICP's steps use it too)."""
     c, s = np.cos(angle), np.sin(angle)
     x, y, z = axis[0], axis[1], axis[2]
     t = 1.0 - c
@@ -532,7 +532,7 @@ def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: n
     out = np.ones(Q.shape[0], np.bool_)
     for k in range(Q.shape[0]):
         for j in range(1, J):  # M[j] = M[parent] @ placements[j] @ rot
-            _rotate(axes[j], Q[k, j - 1], rot)
+            rotate(axes[j], Q[k, j - 1], rot)
             P, B = placements[j], M[parents[j]]
             for a in range(3):
                 for b in range(3):

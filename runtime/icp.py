@@ -13,6 +13,7 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from pickalo.runtime.box_overlap import rotate
 from pickalo.runtime.geometry import F64, inverse
 from pickalo.runtime.symmetry import SymmetryGroup
 
@@ -62,12 +63,7 @@ def step_sizes(xi: F64, twists: F64, reach: float) -> F64:
 def exp_twist(xi: F64, out: F64) -> None:
     """`out` (4, 4): the transform of a twist (rotation vector w, translation v), [exp(w), v] (Rodrigues)."""
     th = np.sqrt(xi[0] ** 2 + xi[1] ** 2 + xi[2] ** 2)
-    d = th if th >= 1e-12 else 1.0
-    x, y, z = xi[0] / d, xi[1] / d, xi[2] / d
-    s, c = np.sin(th), 1.0 - np.cos(th)
-    out[0, 0], out[0, 1], out[0, 2] = 1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z
-    out[1, 0], out[1, 1], out[1, 2] = s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z
-    out[2, 0], out[2, 1], out[2, 2] = -s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)
+    rotate(xi[:3] / (th if th >= 1e-12 else 1.0), th, out[:3, :3])
     out[:3, 3] = xi[3:]
     out[3, :3] = 0.0
     out[3, 3] = 1.0
