@@ -23,9 +23,10 @@
 
 With priors (poses the caller already trusts: the pose buffer's tracks that two views
 confirmed), a mask that covers a prior's centroid is first refined from the best-scoring
-such prior by the final ICP alone, and kept if that scores at least `prior_min_score`:
-~2 ms instead of ~15 ms per mask, about as accurate as from scratch (each view still fits
-its own depth). Otherwise it is estimated from scratch.
+such prior by the final ICP alone (tried turned too if it scores low, as from scratch: a
+track that began flipped is set right by a view that tells), and kept if that scores at
+least `prior_min_score`: ~2 ms instead of ~15 ms per mask, about as accurate as from scratch
+(each view still fits its own depth). Otherwise it is estimated from scratch.
 
 The `PoseEstimator` protocol takes the plain arrays of one view, so a SAM-6D PEM port
 (which also wants RGB and the bundle's templates) fits the same seam.
@@ -245,14 +246,39 @@ class GeometricPoseEstimator:
         """The mask's pixel box grown by score.margin_px, what a pose is scored over."""
         return mask_box(mask, int(self.cfg.score.margin_px))
 
-    def from_prior(self, P: F64, depth: NDArray[np.float32], K: F64, mask: Mask, box: tuple[int, int, int, int],
-                   priors: F64 | None) -> tuple[F64, dict[str, float]] | None:
-        """The best-scoring prior refined by the final ICP, if it scores at least prior_min_score."""
+    def with_turns(self, P: F64, refined: list[F64], scores: list[dict[str, float]], depth: NDArray[np.float32],
+                   K: F64, mask: Mask, box: tuple[int, int, int, int]) -> int:
+        """The index of the best of `refined` once, if it scores below turns.below, it was also tried turned a
+        quarter / half turn about the part's principal axes (the coarse ICP from each; appended, with their scores):
+        the confusions depth noise leaves open (a plate's sides, a bracket's flip, a bushing end for end)."""
+        best = int(np.argmax([s["score"] for s in scores]))
+        if self.turns is not None and scores[best]["score"] < float(self.cfg.turns.below):
+            turned = list(self.icp(P, refined[best] @ self.turns, int(self.cfg.icp.coarse_iterations)))
+            refined += turned
+            scores += self.scores(np.stack(turned), depth, K, mask, box)
+            best = int(np.argmax([s["score"] for s in scores]))
+        return best
+
+    def final(self, P: F64, T: F64, s: dict[str, float], depth: NDArray[np.float32], K: F64, mask: Mask,
+              box: tuple[int, int, int, int]) -> tuple[F64, dict[str, float]]:
+        """The final, longer ICP from T (scored s), which may only keep or improve its score."""
+        T_f = self.icp(P, T, int(self.cfg.icp.iterations))
+        s_f = self.scores(T_f, depth, K, mask, box)[0]
+        return (T_f, s_f) if s_f["score"] >= s["score"] else (T, s)
+
+    def from_prior(self, P: F64, P_coarse: F64, depth: NDArray[np.float32], K: F64, mask: Mask,
+                   box: tuple[int, int, int, int], priors: F64 | None) -> tuple[F64, dict[str, float]] | None:
+        """The best-scoring prior refined by the final ICP (and tried turned, if it scores low: a track that began
+        flipped is set right by a view that tells), if it scores at least prior_min_score."""
         if priors is None or not len(priors):
             return None
         best = priors[int(np.argmax([s["score"] for s in self.scores(priors, depth, K, mask, box)]))]
         T = self.icp(P, best, int(self.cfg.icp.iterations))
-        s = self.scores(T, depth, K, mask, box)[0]
+        refined, scores = [T], self.scores(T[None], depth, K, mask, box)
+        if (i := self.with_turns(P_coarse, refined, scores, depth, K, mask, box)) > 0:
+            T, s = self.final(P, refined[i], scores[i], depth, K, mask, box)
+        else:
+            s = scores[0]
         return (T, s) if s["score"] >= self.prior_min_score else None
 
     def estimate_one(self, depth: NDArray[np.float32], K: F64, mask: Mask, instance: int,
@@ -266,32 +292,22 @@ class GeometricPoseEstimator:
         rng = np.random.default_rng(self.seed + instance)
         P_fine = P if len(P) <= cfg.max_points else P[rng.choice(len(P), int(cfg.max_points), replace=False)]
         box = self.box(mask)
-        if (got := self.from_prior(P_fine, depth, K, mask, box, priors)) is not None:
+        n_c = int(cfg.icp.coarse_points)
+        P_coarse = P_fine if len(P_fine) <= n_c else P_fine[rng.choice(len(P_fine), n_c, replace=False)]
+        if (got := self.from_prior(P_fine, P_coarse, depth, K, mask, box, priors)) is not None:
             T, s = got
             return PoseEstimate(T, s["score"], instance, {**s, "points": len(P), "prior": True,
                                                           "seconds": time.perf_counter() - t0})
-        n_c = int(cfg.icp.coarse_points)
-        P_coarse = P_fine if len(P_fine) <= n_c else P_fine[rng.choice(len(P_fine), n_c, replace=False)]
         poses, votes = self.vote(P)
         if not len(poses):
             return None
         hyps = self.cluster(poses, votes, int(cfg.hypotheses))
         refined = list(self.icp(P_coarse, np.stack(hyps), int(cfg.icp.coarse_iterations)))
         scores = self.scores(np.stack(refined), depth, K, mask, box)
-        best = int(np.argmax([s["score"] for s in scores]))
-        if self.turns is not None and scores[best]["score"] < float(cfg.turns.below):
-            # the best fit turned a quarter / half turn about the part's principal axes: the
-            # confusions depth noise leaves open (a plate's sides, a bracket's flip)
-            turned = list(self.icp(P_coarse, refined[best] @ self.turns, int(cfg.icp.coarse_iterations)))
-            refined += turned
-            scores += self.scores(np.stack(turned), depth, K, mask, box)
-            best = int(np.argmax([s["score"] for s in scores]))
+        best = self.with_turns(P_coarse, refined, scores, depth, K, mask, box)
         if scores[best]["score"] < self.coarse_min_score:  # the final ICP would not lift it to min_score
             return None
-        T = self.icp(P_fine, refined[best], int(cfg.icp.iterations))
-        s = self.scores(T, depth, K, mask, box)[0]
-        if s["score"] < scores[best]["score"]:  # the long ICP may only keep or improve the pose
-            T, s = refined[best], scores[best]
+        T, s = self.final(P_fine, refined[best], scores[best], depth, K, mask, box)
         info = {**s, "points": len(P), "hypotheses": len(hyps), "prior": False, "seconds": time.perf_counter() - t0}
         return PoseEstimate(T, s["score"], instance, info)
 

@@ -44,7 +44,7 @@ pose:
   hypotheses: 10         # clustered PPF poses refined with ICP (the best-voted distinct ones)
   turns:
     below: 0.8           # best score below this: also try it turned 90/180/270 deg about each
-                         # principal axis (inf: always, -inf: never)
+                         # principal axis (inf: always, -inf: never); a prior's too (prior_min_score)
   cluster_angle_deg: 20  # coarse poses closer than this (mod symmetry) ...
   cluster_distance: 0.1  # ... and this fraction of the diameter are one hypothesis
   grid_cells: 80         # nearest-model-sample grid of the ICP: cells along the longest side

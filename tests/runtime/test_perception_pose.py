@@ -131,6 +131,27 @@ def test_a_mask_is_refined_from_a_trusted_prior_and_a_wrong_prior_is_not_kept():
     assert np.rad2deg(re) > 45.0
 
 
+def test_a_prior_flipped_end_for_end_is_set_right_by_a_view_that_tells():
+    """A track that began flipped (part B's bushing end for end: its flange hidden in the views that made it) comes
+    back as a prior. With every prior trusted (prior_min_score -inf), the estimate from it is still the truth: a prior
+    that scores low there is also tried turned. Without the turns every flipped prior would be kept as it is."""
+    model = sb.sample_model("part_b")
+    cfg = sb.perception_cfg("perception.pose.prior_min_score=-inf")
+    rng = np.random.default_rng(3)
+    scene = sb.Scene(model.mesh, sb.drop_pile(model.mesh, 14, rng))
+    v = sb.render_view(scene, sb.view_poses(1, rng)[0], rng)
+    ids = [i for i in range(len(scene.poses)) if v.visib[i] >= 0.7]
+    truth = [inverse(v.T_world_cam) @ scene.poses[i] for i in ids]
+    flip = rotation_about([1.0, 0.0, 0.0], np.pi, model.centroid)
+    got = make_pose_estimator(model, cfg.pose).estimate(v.rgb, v.depth, v.K, [v.mask(i) for i in ids],
+                                                        [T @ flip for T in truth])
+    got = [e for e in got if e.info["prior"]]  # (a bushing's centroid may fall in its bore, off the mask)
+    assert len(got) >= 0.6 * len(ids) >= 5
+    errors = [pose_error(e.T_cam_obj, truth[e.instance], model.symmetry, model.centroid) for e in got]
+    right = sum(te < 0.004 and np.rad2deg(re) < 6.0 for re, te in errors)
+    assert right >= 0.8 * len(got), [(np.rad2deg(re), te) for re, te in errors]
+
+
 def test_no_prior_is_used_where_its_centroid_falls_outside_the_mask():
     model = sb.sample_model("part_b")
     rng = np.random.default_rng(3)
