@@ -125,9 +125,11 @@ scene:
   own_tolerance: 0.01     # m: a target's own mask pixels (of the view's estimate that fed its track) count as the target
                          #   where their depth lies this near its fused pose: a mask over two touching parts erased the
                          #   other one from the scene, and a finger planned through it
-  stop_memory_s: 60       # s: where the cell stopped the fingers in an approach (their way from there to the grasp) stays
+  stop_memory_s: 300      # s: where the cell stopped the fingers in an approach (their way from there to the grasp) stays
                          #   occupied this long (0: forgotten at once). Parts hidden from every view stopped later approaches
-                         #   on the same spot (6 of 24 stops in a 30-minute run hit a part that had stopped one before)
+                         #   on the same spot (6 of 24 stops in a 30-minute run hit a part that had stopped one before).
+                         #   A hidden part stays where it is until a pick nearby moves it: at 60, s31_new30's fingers met
+                         #   the same hidden part on the same target's approach 67 s after the first stop
   carry: true            # the last view's own voxels join this view's scene where this view cannot see them (carried,
                          #   SceneBuilder.carried): a plan's recheck, which unions two views' voxels, refuted 55 % of the
                          #   overlapped plans (s21_wd60_top30), and 90 % of those truly ran a finger into a part the plan's

@@ -15,10 +15,14 @@ ik:                        # damped least squares on the flange (runtime/kinemat
 
 ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_height (paper, Grasp Ranking)
   weights: {align: 0.4, yaw: 0.15, conf: 0.25, height: 0.2}
-  top_fraction: 0.3        # only the best 30 % of the ranked candidates are checked (the paper: 18 %). A view from 0.45 m
+  top_fraction: 0.5        # only the best 50 % of the ranked candidates are checked (the paper: 18 %). A view from 0.45 m
                            #   over the heap's top (viewpoints.follow_heap) offers targets along the walls, whose grasps
                            #   crowd the top 18 % and fail against them: early exits 18 % in minutes 10-15 of a 0.6 m run
-                           #   (s20_wd60_30); with 0.3, 3.0 % over 15 minutes (s20_wd60_top30)
+                           #   (s20_wd60_30); with 0.3, 3.0 % over 15 minutes (s20_wd60_top30). Part B, 30 min at 0.3:
+                           #   s31_new30 25 early exits (4.5 %), 21 of them after minute 19, each with ~35 accurate targets
+                           #   half of them within 5 cm of a wall; planned again at 0.5, 11 of its 23 such scenes had a
+                           #   pick (1.0: the same 11). s31_top50 at 0.5: 6 early exits (1.2 %, 4 after the first view),
+                           #   98.6 % success. On s31_base30's 543 scenes planning CPU p50 / p95 13.2 / 34.6 -> 15.2 / 52.0 ms
   symmetry_step_deg: 12    # continuous symmetry axes are instantiated this finely: the grasp database's own resolution
                            #   (grasps within 25 deg are one grasp, recipes/grasps nms.angle_deg). 12 deg found grasps in a
                            #   sinking heap's late views: part B, full bin, 30 simulated minutes (s20_sym12): early exits
