@@ -132,7 +132,11 @@ class GeometricPoseEstimator:
             keep = np.random.default_rng(seed).choice(keep, int(cfg.ppf.model_points), replace=False)
         self.ppf = PPFModel(pts[keep], nrm[keep], cfg.ppf, model.diameter)
         pts, nrm = model.surface_samples(int(cfg.icp.model_points), seed + 1)
-        self.turns = principal_turns(model) if float(cfg.turns.below) > -np.inf else None
+        try:
+            self.turns_below = float(cfg.turns.below)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"perception.pose.turns.below={cfg.turns.below!r}: a score (inf: always, -inf: never)") from e
+        self.turns = principal_turns(model) if self.turns_below > -np.inf else None
         try:
             self.prior_min_score = float(cfg.prior_min_score)
         except (TypeError, ValueError) as e:
@@ -252,7 +256,7 @@ class GeometricPoseEstimator:
         quarter / half turn about the part's principal axes (the coarse ICP from each; appended, with their scores):
         the confusions depth noise leaves open (a plate's sides, a bracket's flip, a bushing end for end)."""
         best = int(np.argmax([s["score"] for s in scores]))
-        if self.turns is not None and scores[best]["score"] < float(self.cfg.turns.below):
+        if self.turns is not None and scores[best]["score"] < self.turns_below:
             turned = list(self.icp(P, refined[best] @ self.turns, int(self.cfg.icp.coarse_iterations)))
             refined += turned
             scores += self.scores(np.stack(turned), depth, K, mask, box)

@@ -177,6 +177,11 @@ def test_an_icp_convergence_that_is_no_distance_is_refused_when_the_estimator_is
         make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg(f"perception.pose.icp.converged={value}").pose)
 
 
+def test_a_turns_threshold_that_is_no_number_is_refused_when_the_estimator_is_built():
+    with pytest.raises(ConfigError, match="turns.below"):
+        make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.turns.below=low").pose)
+
+
 def test_a_coarse_min_score_that_is_no_number_is_refused_when_the_estimator_is_built():
     with pytest.raises(ConfigError, match="coarse_min_score"):
         make_pose_estimator(sb.sample_model("part_b"), sb.perception_cfg("perception.pose.coarse_min_score=low").pose)
