@@ -57,15 +57,18 @@ def _exact(requests: Iterable[coal.CollisionRequest]) -> None:
     """Turn off the GJK warm start pinocchio enables on every pair's request. With it, coal 3.0.3 read a gripper body
     35 mm deep in a bin wall as free once an unrelated box-box query had run earlier in the process
     (test_planning_collision.py); without it the planning bench's plans and times are the same.
-    And run GJK with Nesterov acceleration: pinocchio asks for no contact, and coal 3.0.3's plain GJK then read a box
-    4 mm deep in another as free (the wrist camera in a bin wall: 1 of 152,000 grasps of part B's run scenes, where an
-    exact separating-axis test and the accelerated GJK agree on every one; ~7 % more time a static query)."""
+    And ask for the contact, which pinocchio does not: without it coal 3.0.3's boolean GJK read the wrist camera's box
+    4 mm deep in a bin wall as free (plain GJK; Nesterov acceleration caught that one), and the forearm's cylinder
+    0.7 mm deep (either GJK: s31_final30's one stop against the static cell, 1721 N). With the contact asked: no miss
+    in ~20,000 cylinder / box and box / box pairs 0.2-5 mm deep (~0.1 % missed without); planning p95 on s31_final30's
+    scenes 51.9 -> 56.1 ms; 1 of its 533 plans changed, that stop's."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the flag is deprecated, and still read by coal 3.0
         for r in requests:
             r.enable_cached_gjk_guess = False
             r.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
             r.gjk_variant = coal.GJKVariant.NesterovAcceleration
+            r.enable_contact = True
 
 
 def cell_geometry(cell: Any) -> tuple[list[StaticBox], F64, float]:

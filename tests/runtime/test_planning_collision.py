@@ -320,3 +320,42 @@ def test_a_box_4_mm_deep_in_a_wall_collides():
     assert world.gripper_collides(T_world_tcp, ["static"])
     assert world.gripper_batch(T_world_tcp[None], np.array([gripper.stroke_max]), ("static",)).tolist() == [0]
     assert world.gripper_contacts(T_world_tcp, ["static"]) == [("camera", "bin_wall")]
+
+
+def test_the_forearm_0_7_mm_deep_in_a_grown_wall_collides():
+    """An approach of part B's run (s31_final30, minute 10.4) ended with the forearm's cylinder 0.28 mm from the bin
+    wall nearest the robot, 0.72 mm inside the wall grown by the 1 mm static clearance. coal 3.0.3's GJK, asked for no
+    contact as pinocchio asks (with Nesterov acceleration or without), read the pair as free; the simulated arm met the
+    wall at 1721 N. Asked for the contact it runs to the answer (no miss in ~20,000 cylinder and box pairs 0.2-5 mm deep)."""
+    from pickalo.runtime.collision import CollisionWorld
+    from pickalo.runtime.gripper import Gripper
+    from pickalo.runtime.kinematics import Kinematics
+
+    q = np.array([-0.47291075580651043, -0.767348291758891, 2.291614741126813, -3.607431443906961, -2.111388397003295,
+                  -0.43562171235439967])
+    wall = StaticBox("bin_wall", (0.576, 0.012, 0.22), np.array([
+        [2.67948966348186e-08, -0.9999999999999997, 0.0, -0.25600000000000006],
+        [0.9999999999999997, 2.67948966348186e-08, 0.0, -5.1982099471548084e-09],
+        [0.0, 0.0, 1.0, -0.09],
+        [0.0, 0.0, 0.0, 1.0]]))
+    planning, robot, _ = recipes()
+    gripper = Gripper.load("robotiq_2f85")
+    kin = Kinematics.from_recipes(robot, gripper, planning)
+    world = CollisionWorld(kin, gripper, None, 0.05, np.array(robot.home, dtype=float), static_clearance=0.001)
+    world.set_scene([wall])
+
+    # The ground truth: points on the forearm cylinder's surface, placed by the joints, against the wall's box.
+    arm = world.bodies[0]
+    go = next(o for o in arm.robot_geom.geometryObjects if o.name == "link3_1")
+    data = kin.model.createData()
+    pin.forwardKinematics(kin.model, data, q)
+    T = (data.oMi[go.parentJoint] * go.placement).homogeneous
+    r, h = go.geometry.radius, go.geometry.halfLength
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 721), np.linspace(-h, h, 201))
+    surface = np.column_stack([r * np.cos(a).ravel(), r * np.sin(a).ravel(), z.ravel()]) @ T[:3, :3].T + T[:3, 3]
+    gap = wall.excess(surface).max(axis=1).min()
+    assert gap == pytest.approx(0.00028, abs=5e-5)  # outside the wall itself, inside it grown by 1 mm
+
+    assert world.robot_collides(q, ["static"])
+    assert world.robot_contacts(q, ["static"]) == [("link3_1", "bin_wall")]
+    assert not world.robot_screen(q[None], ["static"])[0]  # the boxes bounding the pieces cannot tell; coal must
