@@ -46,7 +46,7 @@ from pickalo.runtime.grasps import instantiate
 from pickalo.runtime.gripper import FLIP, Gripper
 from pickalo.runtime.kinematics import Kinematics
 from pickalo.runtime.motion import Motion, MotionConfig, MotionPlanner
-from pickalo.runtime.scene import Scene
+from pickalo.runtime.scene import Scene, View
 from pickalo.runtime.symmetry import SymmetryGroup
 
 GRAVITY = np.array([0.0, 0.0, -1.0])  # world z is up (the robot base frame)
@@ -255,6 +255,8 @@ class GraspPlanner:
             self.chunk_max = int(c["ranking"]["chunk_max"])
             shallow_last = c["ranking"]["shallow_last"]
             self.doubtful = float(c["ranking"]["doubtful_below"])
+            self.unseen_last = c["ranking"]["unseen_last"]
+            self.seen_margin = float(c["ranking"]["seen_margin"])
             self.pre_grasp = float(c["grasp"]["pre_grasp"])
             self.clearance = float(c["grasp"]["clearance"])
             self.lift = float(c["grasp"]["lift"])
@@ -276,6 +278,10 @@ class GraspPlanner:
             raise ConfigError(f"ranking.doubtful_below is a pose-buffer confidence in [0, 1] (0: none), got {self.doubtful}")
         if not isinstance(shallow_last, bool):
             raise ConfigError(f"ranking.shallow_last must be true or false, got {shallow_last!r}")
+        if not isinstance(self.unseen_last, bool):
+            raise ConfigError(f"ranking.unseen_last must be true or false, got {self.unseen_last!r}")
+        if not self.seen_margin >= 0:
+            raise ConfigError(f"ranking.seen_margin is a distance (m) >= 0, got {self.seen_margin}")
         if not self.relaxed <= ALL:
             raise ConfigError(f"motion.relaxed lists unknown categories {sorted(self.relaxed - ALL)}; known: {CATEGORIES}")
         self.kin, self.world, self.gripper, self.candidates = kin, world, gripper, candidates
@@ -284,6 +290,15 @@ class GraspPlanner:
         self.openings = np.round(np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max), 6)
         self.shallow = candidates.shallow()  # (M,) carried at motion.shallow_carry_speed
         self.late = self.shallow if shallow_last else None  # (M,) tried after the rest of the cut
+        # The pads' centres at each candidate's opening (object frame): what must lie in the view's image. A grasp and
+        # its flip share theirs: (U, 3) distinct ones, `pad_of` (M, 2) indexing them, and the corners of their box.
+        pads = {w: np.array([b.T[:3, 3] for b in gripper.finger_boxes(w) if b.name.startswith("pad")]) for w in set(self.openings.tolist())}
+        at = np.stack([pads[w] for w in self.openings.tolist()])
+        every = (np.einsum("mij,mkj->mki", candidates.T_obj_tcp[:, :3, :3], at) + candidates.T_obj_tcp[:, None, :3, 3]).reshape(-1, 3)
+        self.pads, pad_of = np.unique(np.round(every, 9), axis=0, return_inverse=True)
+        self.pad_of = pad_of.reshape(-1, 2)
+        lo, hi = self.pads.min(axis=0), self.pads.max(axis=0)
+        self.pad_box = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)
@@ -332,7 +347,8 @@ class GraspPlanner:
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
         scores = self.rank(targets)
-        chunks = self.order(scores, targets.confidence)
+        late = self.fallbacks(targets, scene.view)
+        chunks = self.order(scores, late)
         stats.candidates = scores.size
         stats.cut = min(scores.size, int(math.ceil(self.top_fraction * scores.size - 1e-9)))
         stats.t_rank = time.perf_counter() - t0
@@ -389,13 +405,13 @@ class GraspPlanner:
         if after is not None:
             raise InputError(f"plan(after={after}): no such candidate in the top fraction of this scene's ranking")
         if stats.tried and stats.failures[STATIC_BLOCKED] + stats.failures[GRIPPER_BLOCKED] == stats.tried:
-            self._diagnose(targets, scores, stats)
+            self._diagnose(targets, scores, late, stats)
         return None, stats
 
-    def _diagnose(self, targets: Targets, scores: F64, stats: PlanStats) -> None:
+    def _diagnose(self, targets: Targets, scores: F64, late: np.ndarray | None, stats: PlanStats) -> None:
         """Which collision categories block an even sample of the `tried` best candidates (after the planning time
         is taken: it is not in planning_ms, only in the job's compute)."""
-        best = np.concatenate(list(self.order(scores, targets.confidence)))[stats.skipped: stats.skipped + stats.tried]
+        best = np.concatenate(list(self.order(scores, late)))[stats.skipped: stats.skipped + stats.tried]
         for k in best[np.unique(np.linspace(0, len(best) - 1, min(self.diagnose, len(best))).astype(int))].tolist():
             p, m = divmod(k, len(self.candidates))
             self.world.allow(p)
@@ -407,15 +423,28 @@ class GraspPlanner:
             stats.blockers["sampled"] += 1
         self.world.allow(None)
 
-    def order(self, scores: F64, confidence: F64) -> Iterator[np.ndarray]:
-        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time: with shallow_last the
-        cut's shallow grasps, and the grasps of the targets whose `confidence` (P,) is below doubtful_below, after
-        every other one of it."""
-        late = (np.asarray(confidence, dtype=np.float64) < self.doubtful)[:, None]
+    def fallbacks(self, targets: Targets, view: View | None) -> np.ndarray | None:
+        """(P, M) bool, the candidates tried only after every other one of the cut, or None (none are): with
+        shallow_last the shallow grasps; the grasps of the targets whose confidence is below doubtful_below; with
+        unseen_last the grasps whose pads, and `seen_margin` around them, leave the image of the scene's `view` (the
+        fingers would enter space it did not see: parts beyond the image's edge stopped 5 of 8 approaches on parts in
+        three 30-minute runs)."""
+        late = np.repeat((targets.confidence < self.doubtful)[:, None], len(self.candidates), axis=1)
         if self.late is not None:
-            late = late | self.late[None, :]
-        return ranked_chunks(scores, self.top_fraction, self.chunk, np.broadcast_to(late, scores.shape) if late.any() else None,
-                             self.chunk_max)
+            late |= self.late[None, :]
+        if self.unseen_last and view is not None and len(late):
+            # grasp by grasp only for the targets the view does not see the whole box of the pads of (within the
+            # view's frustum, shrunk by the margin, a convex set: the box's corners in it, every pad is)
+            edge = ~view.sees(targets.poses, self.pad_box, self.seen_margin).all(axis=1)
+            if edge.any():
+                seen = view.sees(targets.poses[edge], self.pads, self.seen_margin)  # (E, U)
+                late[edge] |= ~(seen[:, self.pad_of[:, 0]] & seen[:, self.pad_of[:, 1]])
+        return late if late.any() else None
+
+    def order(self, scores: F64, late: np.ndarray | None) -> Iterator[np.ndarray]:
+        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time, the `late` ones
+        (fallbacks) after every other one of it."""
+        return ranked_chunks(scores, self.top_fraction, self.chunk, late, self.chunk_max)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
         return targets.poses[p] @ self.candidates.T_obj_tcp[m]

@@ -54,6 +54,32 @@ class Target:
     confidence: float = 1.0
 
 
+@dataclass(frozen=True)
+class View:
+    """The camera a scene was seen from: what lies outside its image this view did not see (a part there is in the
+    scene only as far as an earlier view's voxels hold it)."""
+
+    T_world_cam: F64
+    K: F64
+    width: int
+    height: int
+
+    def sees(self, T_world_frames: F64, points: F64, radius: float) -> NDArray[np.bool_]:
+        """(F, N) bool: whether the ball of `radius` (m) around each of `points` (N, 3), given in each of the frames
+        T_world_frames (F, 4, 4), lies within the camera's view: in front of it by `radius`, and as far inside each of
+        the four planes through the camera centre and the image's outer pixel edges."""
+        (fx, _, cx), (_, fy, cy) = self.K[:2]
+        planes = np.array([[0.0, 0.0, 1.0], [fx, 0.0, cx + 0.5], [-fx, 0.0, self.width - 0.5 - cx],
+                           [0.0, fy, cy + 0.5], [0.0, -fy, self.height - 0.5 - cy]])  # inward normals, camera frame
+        planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+        T = np.einsum("ij,fjk->fik", inverse(self.T_world_cam), np.asarray(T_world_frames, dtype=np.float64).reshape(-1, 4, 4))
+        A = np.einsum("kj,fjl->fkl", planes, T[:, :3, :3]).reshape(-1, 3)  # (F 5, 3): the planes in each frame
+        b = (T[:, :3, 3] @ planes.T).ravel() - float(radius)
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        d = P[:, :1] * A[:, 0] + P[:, 1:2] * A[:, 1] + P[:, 2:] * A[:, 2] + b  # (N, F 5) signed distances less the radius
+        return (d.reshape(len(P), -1, 5).min(axis=2) >= 0).T
+
+
 @dataclass
 class Scene:
     targets: list[Target]
@@ -61,6 +87,7 @@ class Scene:
     voxels: F64  # (N, 3) world centres of occupied voxels
     voxel_size: float
     octree: coal.OcTree | None = field(repr=False, default=None)  # None when nothing is left
+    view: View | None = None  # the camera of the frame it was built from (None: not known)
 
     def to_trimesh(self, model: PartModel) -> trimesh.Scene:
         s = trimesh.Scene()
@@ -83,11 +110,14 @@ class Scene:
         return s
 
     def save(self, path: Path, **extra: F64) -> None:
-        """The scene as one .npz (targets, voxels; the static cell comes from the cell recipe), with `extra` arrays
-        (the planner's start joints, the camera pose): what a plan is made from, to plan it again offline."""
+        """The scene as one .npz (targets, voxels, its view; the static cell comes from the cell recipe), with `extra`
+        arrays (the planner's start joints): what a plan is made from, to plan it again offline."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
+        if self.view is not None:
+            v = self.view
+            extra = {**extra, "T_world_cam": v.T_world_cam, "K": v.K, "image_size": np.array([v.width, v.height])}
         with open(tmp, "wb") as f:
             np.savez_compressed(f, target_ids=np.array([t.id for t in self.targets], dtype=np.int64),
                                 target_poses=np.array([t.T_world_obj for t in self.targets], dtype=np.float64).reshape(-1, 4, 4),
@@ -97,12 +127,16 @@ class Scene:
 
     @classmethod
     def load(cls, path: Path, static: Sequence[StaticBox]) -> tuple[Scene, dict[str, np.ndarray]]:
-        """A scene `save` wrote, in the static cell given, and its extra arrays."""
+        """A scene `save` wrote, in the static cell given, and its extra arrays (the view's among them: the camera pose
+        T_world_cam, K, image_size; a scene saved without K and image_size has no view)."""
         with np.load(Path(path)) as z:
             d = {k: z[k] for k in z.files}
         targets = [Target(int(i), T, float(c)) for i, T, c in zip(d.pop("target_ids"), d.pop("target_poses"), d.pop("confidence"))]
         voxels, size = d.pop("voxels"), float(d.pop("voxel_size"))
-        return cls(targets, list(static), voxels, size, coal.makeOctree(voxels, size) if len(voxels) else None), d
+        view = None
+        if {"T_world_cam", "K", "image_size"} <= d.keys():
+            view = View(d["T_world_cam"], d["K"], *(int(n) for n in d["image_size"]))
+        return cls(targets, list(static), voxels, size, coal.makeOctree(voxels, size) if len(voxels) else None, view), d
 
     def export_glb(self, path: Path, model: PartModel) -> None:
         """Write the scene as one GLB (atomic: temp file, then rename)."""
@@ -260,7 +294,8 @@ class SceneBuilder:
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
-        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), T_world_cam, targets, static, occupied)
+        view = View(np.asarray(T_world_cam, dtype=np.float64), np.asarray(K, dtype=np.float64), depth.shape[1], depth.shape[0])
+        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), view, targets, static, occupied)
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
                 static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:
@@ -279,10 +314,11 @@ class SceneBuilder:
         solid = np.floor(means[counts >= self.cfg.min_points_per_voxel] / cube).astype(np.int64)
         return (unique_cells(solid) + 0.5) * cube
 
-    def assemble(self, measured: F64, T_world_cam: F64, targets: Sequence[Target], static: Sequence[StaticBox],
+    def assemble(self, measured: F64, view: View, targets: Sequence[Target], static: Sequence[StaticBox],
                  occupied: F64 | None = None) -> Scene:
         """The scene of a view's measured cube centres and the points known occupied (`occupied`, no noise to filter),
         each cube carried `behind` along its camera ray, as one octree."""
+        T_world_cam = view.T_world_cam
         cube = float(self.cfg.cube)
         solid = np.floor(np.asarray(measured, dtype=np.float64).reshape(-1, 3) / cube).astype(np.int64)
         if occupied is not None and len(occupied):
@@ -295,4 +331,4 @@ class SceneBuilder:
             deeper = centres[:, None, :] + ray[:, None, :] * steps[None, :, None]
             centres = (unique_cells(np.floor(np.vstack([centres, deeper.reshape(-1, 3)]) / cube).astype(np.int64)) + 0.5) * cube
         octree = coal.makeOctree(centres, cube) if len(centres) else None
-        return Scene(list(targets), list(static), centres, cube, octree)
+        return Scene(list(targets), list(static), centres, cube, octree, view)

@@ -28,6 +28,14 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
                            #   sinking heap's late views: part B, full bin, 30 simulated minutes (s20_sym12): early exits
                            #   9.5 -> 2.7 %, 788 -> 899 MPPH (that run also had the sim gripper's stall fix and the carry's
                            #   verdict), planning CPU p95 119 -> 223 ms
+  unseen_last: true        # grasps whose pads (and seen_margin around them) leave the image of the frame the scene was built from
+                           #   are tried after every other one of the cut, as the shallow ones: a fallback. The fingers would
+                           #   enter space that view did not see. Part B, three 30-minute runs (s31_base30, s31_new30,
+                           #   s31_final30): 5 of the 8 approaches stopped by a part met one beyond the image's edge, its
+                           #   neighbour target at the edge; of s31_new30's attempts, 4 of the 53 whose fingers reached > 50 px
+                           #   beyond the image ended in a protective stop, 1 of the 403 within it
+  seen_margin: 0.02        # m around each pad centre (the pad's half diagonal is 19 mm): the ball this big around it must project
+                           #   within the image (~30 px at the 0.45 m working distance)
   chunk: 64                # candidates sorted and screened (static cell, voxels: one batch each) at a time, best first ...
   chunk_max: 512           # ... each chunk twice the last up to this: a plan tries ~2500 candidates in a crowded bin, and
                            #   each chunk costs ~0.5 ms whatever its size (one batch per opening and category; an

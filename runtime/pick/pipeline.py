@@ -38,7 +38,7 @@ from pickalo.runtime.motion import Motion
 from pickalo.runtime.pick.worker import Job, StepResult
 from pickalo.runtime.pose import PoseEstimator, backproject
 from pickalo.runtime.render import footprint, image_pixels
-from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, unique_cells
+from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, View, unique_cells
 from pickalo.runtime.segmenter import Segmenter
 from pickalo.runtime.symmetric import centre
 from pickalo.runtime.viewpoints import Viewpoint
@@ -53,6 +53,7 @@ class Pick:
     targets: tuple[Target, ...]  # the plan's scene's targets (plan.target indexes them): they explain a later view
     centre: F64  # (3,) the target's centroid in the world: what disturb_radius is measured from
     voxels: F64  # (N, 3) the plan's scene's occupied cube centres: a later view adds its own to them
+    seen: View | None  # the plan's scene's view (GraspPlanner.fallbacks: which grasps it did not see)
 
     @property
     def start(self) -> F64:
@@ -258,7 +259,7 @@ class Perception:
         known = [p for p, _ in self.stopped] + [carried]
         occupied = np.concatenate(known)
         measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
-        scene = self.builder.assemble(measured, T_world_cam, targets, self.static, occupied)
+        scene = self.builder.assemble(measured, View(T_world_cam, K, depth.shape[1], depth.shape[0]), targets, self.static, occupied)
         self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
                     from_prior=sum(bool(e.info.get("prior")) for e in est),
@@ -296,6 +297,8 @@ class PickPipeline:
         voxels: tens of ms, no perception), or none (its target is gone, or nothing is feasible there)."""
         pick, t = job.recheck, time.perf_counter()
         scene = self.perception.around(job.frame, job.view.T_world_cam, pick.targets, pick.plan.target, pick.voxels)
+        if scene is not None:  # ranked in the plan's order, whose candidates up to the plan's it resumes after
+            scene.view = pick.seen
         why = "free space where the target should be" if scene is None else self.planner.recheck(pick.plan, scene)
         info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels),
                                 "heap_z": None if scene is None else self.heap_top(scene)}
@@ -322,12 +325,12 @@ class PickPipeline:
                 moves = None
         if self.scenes is not None and (self.every or moves is None):
             path = self.scenes / f"job_{job.seq:05d}.npz"
-            scene.save(path, q_start=job.q_start, T_world_cam=job.view.T_world_cam, **(self.extras() if self.extras else {}))
+            scene.save(path, q_start=job.q_start, **(self.extras() if self.extras else {}))
             info["scene"] = f"{self.scenes.name}/{path.name}"  # relative to the run directory
         if moves is None:
             return None
         return Pick(plan, *moves, job.next_view, tuple(scene.targets),
-                    centre(scene.targets[plan.target].T_world_obj, self.perception.centroid), scene.voxels)
+                    centre(scene.targets[plan.target].T_world_obj, self.perception.centroid), scene.voxels, scene.view)
 
     def __call__(self, job: Job) -> StepResult:
         if job.frame is None:  # a motion only (to the first viewpoint, or out of a fault)

@@ -250,5 +250,5 @@ class Step:
         plan = PickPlan(0, job.seq, "g001", 0.9, np.eye(4), WIDTH, WIDTH + 0.004, np.eye(4), (
             motion("to_pregrasp", job.q_start, PRE), motion("approach", PRE, GRASP, speed=0.5), lift, to_place), 0)
         return Pick(plan, motion("to_view", PLACE, job.next_view.q), motion("retreat", PRE, job.next_view.q), job.next_view,
-                    (Target(job.seq, transform(t=(float(job.seq), 0.0, 0.0)), 0.8),), np.zeros(3), np.zeros((0, 3)))
+                    (Target(job.seq, transform(t=(float(job.seq), 0.0, 0.0)), 0.8),), np.zeros(3), np.zeros((0, 3)), None)
 

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from pickalo.runtime.geometry import apply, transform
 from pickalo.runtime.render import SceneCaster, image_pixels, pixel_rays
-from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, unique_cells
+from pickalo.runtime.scene import Scene, SceneBuilder, StaticBox, Target, View, unique_cells
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,7 @@ def test_voxels_hold_only_the_unknown_object(world, tmp_path):
     targets = [Target(i, T) for i, T in enumerate(scene.poses)]
     built = SceneBuilder(model, cfg).build(v.depth, v.K, v.T_world_cam, targets, sb.static_boxes())
     assert isinstance(built.octree, coal.OcTree) and built.octree.getResolution() == pytest.approx(cfg.cube)
+    assert (built.view.width, built.view.height) == v.depth.shape[::-1] and np.array_equal(built.view.T_world_cam, v.T_world_cam)
     boxes = np.asarray(built.octree.toBoxes())
     assert len(boxes) == len(built.voxels)
     pts, uv = depth_points(v, int(cfg.stride))
@@ -216,6 +217,12 @@ def test_a_saved_scene_loads_as_it_was(tmp_path):
     assert all(np.array_equal(a.T_world_obj, b.T_world_obj) for a, b in zip(scene.targets, targets))
     assert np.array_equal(scene.voxels, voxels) and scene.voxel_size == 0.005 and scene.octree is not None
     assert np.array_equal(extra["q_start"], np.arange(6.0)) and scene.static == static
+    assert scene.view is None
+    view = View(transform(t=(0.0, 0.0, 0.5)), np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]]), 640, 480)
+    Scene(targets, static, voxels, 0.005, None, view).save(tmp_path / "v.npz", q_start=np.arange(6.0))
+    again, _ = Scene.load(tmp_path / "v.npz", static)
+    assert np.array_equal(again.view.T_world_cam, view.T_world_cam) and np.array_equal(again.view.K, view.K)
+    assert (again.view.width, again.view.height) == (640, 480)
 
 
 def test_unique_cells_equals_numpys_row_unique():

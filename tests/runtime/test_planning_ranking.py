@@ -256,6 +256,97 @@ def test_doubtful_targets_are_a_fallback_when_the_recipe_says_so(doubtful_below)
     assert plan is not None and plan.target == 0, stats.failures
 
 
+def test_a_view_sees_a_ball_only_where_it_projects_within_the_image():
+    """A camera at the origin looking along +z, 100 x 80 px, f 100 px: at 1 m a 0.1 m ball spans 10 px each side."""
+    from pickalo.runtime.scene import View
+
+    view = View(np.eye(4), np.array([[100.0, 0.0, 49.5], [0.0, 100.0, 39.5], [0.0, 0.0, 1.0]]), 100, 80)
+    pts = np.array([[0.0, 0.0, 1.0], [0.38, 0.0, 1.0], [0.41, 0.0, 1.0], [-0.38, 0.0, 1.0], [-0.41, 0.0, 1.0],
+                    [0.0, 0.29, 1.0], [0.0, 0.31, 1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.05]])
+    world = np.eye(4)[None]
+    assert view.sees(world, pts, 0.1).tolist() == [[True, True, False, True, False, True, False, False, False]]
+    assert view.sees(world, pts[1:3], 0.0).tolist() == [[True, True]]  # within 50 px of the centre without a margin
+    moved = View(transform(t=(0.45, 0.0, 0.0)), view.K, 100, 80)  # the camera's pose carries the points into its frame
+    assert moved.sees(world, pts[:3], 0.1).tolist() == [[False, True, True]]
+    frames = np.stack([transform(t=(0.45, 0.0, 0.0)), np.eye(4)])  # and each frame's pose carries them into the world
+    assert moved.sees(frames, pts[:3], 0.1).tolist() == [[True, True, False], [False, True, True]]
+
+
+@pytest.mark.parametrize("unseen_last", [True, False])
+def test_grasps_the_view_did_not_see_are_a_fallback_when_the_recipe_says_so(unseen_last):
+    """Two upright parts, the higher one ranked first; the scene's camera looks straight down on the lower one, its
+    200 px image 0.15 m across there: the higher one's fingers would reach beyond it. With unseen_last the seen part is
+    planned (and the unseen one once voxels block the seen one), without it the higher one wins, as it does in a scene
+    that knows no view."""
+    from planning_cell import LENGTH
+
+    from pickalo.runtime.scene import View
+
+    planning, _, _ = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "unseen_last": unseen_last}})
+    cell = make_cell(planning)
+    top = LENGTH / 2
+    poses = np.stack([cell.T_world_bin @ transform(t=(-0.08, 0.0, top + 0.03)), cell.T_world_bin @ transform(t=(0.08, 0.0, top))])
+    eye = (cell.T_world_bin @ transform(t=(0.08, 0.0, 2 * top + 0.45)))[:3, 3]
+    view = View(transform(np.diag([1.0, -1.0, -1.0]), eye), np.array([[615.0, 0.0, 99.5], [0.0, 615.0, 99.5], [0.0, 0.0, 1.0]]),
+                200, 200)
+    assert view.sees(poses, np.zeros((1, 3)), 0.0).tolist() == [[False], [True]]
+    scene = make_scene(poses, static=cell.static)
+    plan, _ = cell.planner.plan(scene, cell.home)
+    assert plan is not None and plan.target == 0
+    scene.view = view
+    plan, _ = cell.planner.plan(scene, cell.home)
+    assert plan is not None and plan.target == (1 if unseen_last else 0)
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)  # a ring of voxels around the seen part: no finger reaches it
+    ring = np.stack([0.08 + 0.03 * np.cos(a), 0.03 * np.sin(a)], axis=1)
+    pts = np.concatenate([np.c_[ring, np.full(len(a), z)] for z in np.arange(0.005, 2 * top + 0.01, 0.004)])
+    pts = pts @ cell.T_world_bin[:3, :3].T + cell.T_world_bin[:3, 3]
+    blocked = make_scene(poses, static=cell.static, voxel_points=pts, voxel_size=0.004)
+    blocked.view = view
+    plan, stats = cell.planner.plan(blocked, cell.home)
+    assert plan is not None and plan.target == 0, stats.failures
+
+
+def test_the_unseen_grasps_are_those_whose_pads_leave_the_image_grasp_by_grasp():
+    """A pile under a camera whose image edge cuts through it: the planner's fallbacks (the targets it finds wholly in
+    view skipped, each other grasp's two pads tested) are exactly the grasps with a pad whose margin ball leaves the image,
+    tested one by one; some targets have such grasps, some none, some only such."""
+    from planning_cell import pile
+
+    from pickalo.runtime.scene import View
+
+    planning, _, _ = recipes()
+    planning = OmegaConf.merge(planning, {"ranking": {"shallow_last": False, "doubtful_below": 0.0}})
+    cell = make_cell(planning)
+    P = cell.planner
+    poses = pile(30, cell.T_world_bin, seed=2)
+    eye = (cell.T_world_bin @ transform(t=(0.1, 0.0, 0.45)))[:3, 3]
+    view = View(transform(np.diag([1.0, -1.0, -1.0]), eye), np.array([[615.0, 0.0, 319.5], [0.0, 615.0, 239.5], [0.0, 0.0, 1.0]]),
+                640, 480)
+    t = Targets.of(make_scene(poses))
+    late = P.fallbacks(t, view)
+    g = P.gripper
+    want = np.zeros_like(late)
+    for m in range(len(P.candidates)):
+        pads = np.array([b.T[:3, 3] for b in g.finger_boxes(P.opening(m)) if b.name.startswith("pad")])
+        pads = pads @ P.candidates.T_obj_tcp[m, :3, :3].T + P.candidates.T_obj_tcp[m, :3, 3]
+        want[:, m] = ~view.sees(t.poses, pads, P.seen_margin).all(axis=1)
+    assert np.array_equal(late, want)
+    per_target = want.mean(axis=1)
+    assert (per_target == 0).any() and ((per_target > 0) & (per_target < 1)).any() and (per_target == 1).any()
+    assert P.fallbacks(t, None) is None
+
+
+def test_unseen_last_and_seen_margin_are_checked():
+    from pickalo.runtime.errors import ConfigError
+
+    planning, _, _ = recipes()
+    with pytest.raises(ConfigError, match="unseen_last"):
+        make_cell(OmegaConf.merge(planning, {"ranking": {"unseen_last": "yes"}}))
+    with pytest.raises(ConfigError, match="seen_margin"):
+        make_cell(OmegaConf.merge(planning, {"ranking": {"seen_margin": -0.01}}))
+
+
 def test_a_doubtful_threshold_outside_the_confidence_range_is_refused():
     from pickalo.runtime.errors import ConfigError
 
