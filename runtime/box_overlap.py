@@ -505,6 +505,71 @@ def _segments_apart(p1: F64, d1: F64, p2: F64, d2: F64, gap: float) -> bool:
 
 
 @njit(cache=True)
+def _pieces_at(q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: np.ndarray, lc: F64, lR: F64, ph: F64,
+               M: F64, rot: F64, A: F64, c: F64, R: F64, e: F64) -> None:
+    """The first len(ph) pieces' world centres c, axes R and world-axis bounding half sizes e at joints q (_arm_clear's
+    arm; M (J, 4, 4) the joints' frames, M[0] the world; rot, A scratch)."""
+    for j in range(1, parents.shape[0]):  # M[j] = M[parent] @ placements[j] @ rot
+        rotate(axes[j], q[j - 1], rot)
+        P, B = placements[j], M[parents[j]]
+        for a in range(3):
+            for b in range(3):
+                A[a, b] = P[a, 0] * rot[0, b] + P[a, 1] * rot[1, b] + P[a, 2] * rot[2, b]
+            A[a, 3] = P[a, 3]
+        for a in range(3):
+            for b in range(4):
+                M[j, a, b] = B[a, 0] * A[0, b] + B[a, 1] * A[1, b] + B[a, 2] * A[2, b] + (B[a, 3] if b == 3 else 0.0)
+        M[j, 3, :3] = 0.0
+        M[j, 3, 3] = 1.0
+    for i in range(ph.shape[0]):
+        T = M[joint[i]]
+        for a in range(3):
+            c[i, a] = T[a, 0] * lc[i, 0] + T[a, 1] * lc[i, 1] + T[a, 2] * lc[i, 2] + T[a, 3]
+            for b in range(3):
+                R[i, a, b] = T[a, 0] * lR[i, 0, b] + T[a, 1] * lR[i, 1, b] + T[a, 2] * lR[i, 2, b]
+        for a in range(3):
+            e[i, a] = abs(R[i, a, 0]) * ph[i, 0] + abs(R[i, a, 1]) * ph[i, 1] + abs(R[i, a, 2]) * ph[i, 2]
+
+
+@njit(cache=True)
+def _arm_above(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: np.ndarray, lc: F64, lR: F64, ph: F64,
+               use: np.ndarray, margin: F64, H: F64, origin: F64, res: float) -> np.ndarray:
+    """(K,) bool: at each configuration every piece in `use`, its bounding box grown by margin[i], lies above the
+    height field H (the highest point of what stands on each res-wide xy cell from origin; -inf: nothing) or off it."""
+    J, n = parents.shape[0], ph.shape[0]
+    M = np.empty((J, 4, 4))
+    M[0] = np.eye(4)
+    rot, A = np.empty((3, 3)), np.empty((3, 4))
+    c, R, e = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3))
+    out = np.ones(Q.shape[0], np.bool_)
+    X, Y = H.shape
+    peak = H.max()
+    for k in range(Q.shape[0]):
+        _pieces_at(Q[k], parents, placements, axes, joint, lc, lR, ph, M, rot, A, c, R, e)
+        for i in range(n):
+            g = margin[i]
+            if not use[i] or c[i, 2] - e[i, 2] - g > peak:
+                continue
+            x0 = max(0, int(np.floor((c[i, 0] - e[i, 0] - g - origin[0]) / res)))
+            x1 = min(X - 1, int(np.floor((c[i, 0] + e[i, 0] + g - origin[0]) / res)))
+            y0 = max(0, int(np.floor((c[i, 1] - e[i, 1] - g - origin[1]) / res)))
+            y1 = min(Y - 1, int(np.floor((c[i, 1] + e[i, 1] + g - origin[1]) / res)))
+            bottom = c[i, 2] - e[i, 2] - g
+            below = False
+            for x in range(x0, x1 + 1):
+                for y in range(y0, y1 + 1):
+                    if H[x, y] >= bottom:
+                        below = True
+                        break
+                if below:
+                    break
+            if below:
+                out[k] = False
+                break
+    return out
+
+
+@njit(cache=True)
 def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: np.ndarray, lc: F64, lR: F64, ph: F64,
                radius: F64, segment: F64, oc: F64, oR: F64, oh: F64, pa: np.ndarray, pb: np.ndarray, margin: F64
                ) -> np.ndarray:
@@ -531,26 +596,7 @@ def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: n
     da, db = np.empty(3), np.empty(3)
     out = np.ones(Q.shape[0], np.bool_)
     for k in range(Q.shape[0]):
-        for j in range(1, J):  # M[j] = M[parent] @ placements[j] @ rot
-            rotate(axes[j], Q[k, j - 1], rot)
-            P, B = placements[j], M[parents[j]]
-            for a in range(3):
-                for b in range(3):
-                    A[a, b] = P[a, 0] * rot[0, b] + P[a, 1] * rot[1, b] + P[a, 2] * rot[2, b]
-                A[a, 3] = P[a, 3]
-            for a in range(3):
-                for b in range(4):
-                    M[j, a, b] = B[a, 0] * A[0, b] + B[a, 1] * A[1, b] + B[a, 2] * A[2, b] + (B[a, 3] if b == 3 else 0.0)
-            M[j, 3, :3] = 0.0
-            M[j, 3, 3] = 1.0
-        for i in range(n):
-            T = M[joint[i]]
-            for a in range(3):
-                c[i, a] = T[a, 0] * lc[i, 0] + T[a, 1] * lc[i, 1] + T[a, 2] * lc[i, 2] + T[a, 3]
-                for b in range(3):
-                    R[i, a, b] = T[a, 0] * lR[i, 0, b] + T[a, 1] * lR[i, 1, b] + T[a, 2] * lR[i, 2, b]
-            for a in range(3):
-                e[i, a] = abs(R[i, a, 0]) * ph[i, 0] + abs(R[i, a, 1]) * ph[i, 1] + abs(R[i, a, 2]) * ph[i, 2]
+        _pieces_at(Q[k], parents, placements, axes, joint, lc, lR, ph, M, rot, A, c, R, e)
         for p in range(pa.shape[0]):
             a, b, g = pa[p], pb[p], margin[p]
             d0, d1, d2 = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
@@ -573,6 +619,39 @@ def _arm_clear(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: n
     return out
 
 
+@njit(cache=True)
+def _raise(top: F64, i0: np.ndarray, i1: np.ndarray, z: F64) -> None:
+    """Each box k raises the cells i0[k]..i1[k] (inclusive) of the height field to at least z[k]."""
+    for k in range(z.shape[0]):
+        for x in range(i0[k, 0], i1[k, 0] + 1):
+            for y in range(i0[k, 1], i1[k, 1] + 1):
+                if z[k] > top[x, y]:
+                    top[x, y] = z[k]
+
+
+@dataclass(frozen=True)
+class Heights:
+    """A height field over the world's xy: the highest point of anything standing on each `resolution`-wide cell of a
+    grid from `origin` (-inf: nothing). What passes above it meets nothing it was made of."""
+
+    top: F64  # (X, Y)
+    origin: F64  # (2,)
+    resolution: float
+
+    @classmethod
+    def of(cls, lo: F64, hi: F64, resolution: float) -> Heights | None:
+        """From world boxes (N, 3) lo..hi: each raises the cells its xy footprint touches to its top (None: no box)."""
+        lo, hi = np.asarray(lo, dtype=np.float64).reshape(-1, 3), np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+        if not len(lo):
+            return None
+        r = float(resolution)
+        origin = lo[:, :2].min(axis=0)
+        i0, i1 = (np.floor((lo[:, :2] - origin) / r).astype(np.int64), np.floor((hi[:, :2] - origin) / r).astype(np.int64))
+        top = np.full(tuple(i1.max(axis=0) + 1), -np.inf)
+        _raise(top, i0, i1, np.ascontiguousarray(hi[:, 2]))
+        return cls(top, np.ascontiguousarray(origin), r)
+
+
 @dataclass(frozen=True)
 class Arm:
     """A serial arm of revolute joints with its pieces bounded by boxes (round ones by capsules too), and the pairs to
@@ -590,6 +669,14 @@ class Arm:
     segment: F64  # (N,) ... and the half length of the capsule's segment
     pairs: np.ndarray  # (P, 2): two pieces, or a piece and obstacle N + j
     margins: F64  # (P,) m: how far apart the pair keeps (box b grown by it)
+
+    def above(self, Q: F64, heights: Heights, use: np.ndarray, margins: F64) -> np.ndarray:
+        """(K,) bool: whether every piece in `use` (N,) bool, its box grown by margins (N,), lies above the height field
+        (or off it) at each configuration Q (K, J - 1)."""
+        Q = np.ascontiguousarray(np.asarray(Q, dtype=np.float64).reshape(-1, len(self.parents) - 1))
+        return _arm_above(Q, self.parents, self.placements, self.axes, self.joint, self.centers, self.rotations, self.halves,
+                          np.ascontiguousarray(use, dtype=np.bool_), np.ascontiguousarray(margins, dtype=np.float64),
+                          heights.top, heights.origin, heights.resolution)
 
     def clear(self, Q: F64, obstacles: Boxes) -> np.ndarray:
         """(K,) bool: whether every pair's boxes (or both capsules) are apart at each configuration Q (K, J - 1)."""

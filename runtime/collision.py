@@ -23,6 +23,7 @@ fingers (`allow`); a grasped part rides with the gripper (`hold`).
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from collections.abc import Iterable, Sequence
 from functools import cached_property
@@ -33,7 +34,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickalo.runtime import box_overlap
-from pickalo.runtime.box_overlap import Arm, Boxes, Cells, Mesh, Parts, Pieces
+from pickalo.runtime.box_overlap import Arm, Boxes, Cells, Heights, Mesh, Parts, Pieces
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
 from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
@@ -51,6 +52,8 @@ BATCHED = ("static", "targets", "voxels")  # what CollisionWorld.gripper_batch c
 LINK, FINGER, BODY, CORRIDOR, HELD = range(5)
 _FAR = pin.SE3(np.eye(3), np.array([0.0, 0.0, -1.0e3]))  # where unused target slots wait
 _NONE = np.zeros(0, dtype=int)
+HEIGHTS_RESOLUTION = 0.01  # m, the cells of the height field that screens the arm against the heap (robot_screen): an
+#   implementation detail (the screen clears only what is free at any cell size)
 
 
 def _exact(requests: Iterable[coal.CollisionRequest]) -> None:
@@ -165,7 +168,7 @@ class _View:
             gm.removeGeometryObject(gm.geometryObjects[i].name)
         keep = np.flatnonzero(~drop)
         self.index = {int(g): k for k, g in enumerate(keep)}  # the body's piece -> this view's
-        kinds = body.kinds[keep]
+        self.piece_kinds = kinds = body.kinds[keep]
         movers = np.array([self.index[m] for m in body.movers.tolist() if m in self.index], dtype=int)
         first = gm.ngeoms
         for name, geometry, placement in objects:
@@ -378,6 +381,8 @@ class CollisionWorld:
         box_overlap.warm()
         self._capacity = 0  # target slots in the views
         self._voxels = None
+        self._extents: dict[str, tuple[F64, F64] | None] = {"targets": None, "voxels": None}  # each object's world box
+        self._heights: dict[frozenset, Heights | None] = {}  # categories -> the height field of their objects
         self.set_scene([])
 
     @classmethod
@@ -437,13 +442,25 @@ class CollisionWorld:
             self._pools.pop("voxels", None)
             self._obstacles.pop("voxels", None)
             if voxels is not None:  # the octree's leaves on a grid, with the octree itself: scene loading, not planning
-                self._obstacles["voxels"] = Cells.from_leaves(np.array(voxels.toBoxes()), voxels.getResolution())
+                leaves = np.array(voxels.toBoxes()).reshape(-1, 6)
+                self._obstacles["voxels"] = Cells.from_leaves(leaves, voxels.getResolution())
+                half = leaves[:, 3:4] / 2
+                self._extents["voxels"] = (leaves[:, :3] - half, leaves[:, :3] + half)
+            else:
+                self._extents["voxels"] = None
             for body in self.bodies:
                 body.views["voxels"] = None if voxels is None else _View(body, "voxels", [("voxels", voxels, pin.SE3.Identity())], np.full(1, -1))
             self._voxels = voxels
         self.static, self.target_poses, self.voxels = list(static), poses, voxels
         if self._part_tree is not None:
             self._obstacles["targets"] = Parts(self._part_tree, poses)
+        self._extents["targets"] = None
+        if len(poses):  # each target's world box (its mesh's box, turned)
+            lo, hi = self.part_vertices.min(axis=0), self.part_vertices.max(axis=0)
+            corners = np.array(list(itertools.product(*zip(lo, hi))))
+            world = np.einsum("pij,kj->pki", poses[:, :3, :3], corners) + poses[:, None, :3, 3]
+            self._extents["targets"] = (world.min(axis=1), world.max(axis=1))
+        self._heights = {}
         self._held = -1
 
     def set_opening(self, width: float) -> None:
@@ -479,18 +496,37 @@ class CollisionWorld:
 
     def robot_screen(self, Q: F64, check: Iterable[str] = ALL) -> np.ndarray:
         """(K,) bool for configurations Q (K, 6): True where the boxes bounding the arm's pieces, its gripper's and a held
-        part's (grown by the pair's clearance) overlap neither the static boxes nor each other, so robot_collides(q,
-        check) is False; False where only robot_collides can tell. One compiled call (~2 us a configuration against
-        coal's ~11); it screens the static cell and the arm itself only, so a query of other categories gets all False,
-        as does an arm with a piece it cannot bound."""
+        part's (grown by the pair's clearance) overlap neither the static boxes nor each other, nor the box bounding the
+        other checked categories' objects (targets, voxels: the heap), so robot_collides(q, check) is False; False where
+        only robot_collides can tell. One compiled call a category (~2 us a configuration against coal's ~11, ~18 for
+        the voxels); an arm with a piece it cannot bound gets all False."""
         Q = np.asarray(Q, dtype=np.float64)
         if Q.ndim != 2 or Q.shape[1] != self.kin.model.nq:
             raise InputError(f"robot_screen takes (K, {self.kin.model.nq}) joint configurations, got shape {Q.shape}")
         check = _check(check)
+        ok = np.ones(len(Q), bool)
         if not check:
-            return np.ones(len(Q), bool)
-        arm = self._boxed_arm() if check == _STATIC else None
-        return np.zeros(len(Q), bool) if arm is None else arm.clear(Q, self._obstacles["static"])
+            return ok
+        arm = self._boxed_arm()
+        if arm is None:
+            return ~ok
+        if "static" in check:
+            ok = arm.clear(Q, self._obstacles["static"])
+        scene = check - _STATIC
+        if scene and ok.any() and (heights := self._heights_of(scene)) is not None:
+            kinds = self._arm.views["static"].piece_kinds
+            margins = np.where((kinds == FINGER) | (kinds == BODY), self._arm.part_clearance,
+                               np.where(kinds == HELD, self._arm.carry_clearance, 0.0))  # as the scene's views keep
+            ok[ok] = arm.above(Q[ok], heights, (kinds != HELD) | (self._held >= 0), margins)
+        return ok
+
+    def _heights_of(self, categories: frozenset) -> Heights | None:
+        """The height field of those categories' objects (None: they have none), made once a scene."""
+        if categories not in self._heights:
+            boxes = [b for c in sorted(categories) if (b := self._extents[c]) is not None]
+            self._heights[categories] = Heights.of(np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes]),
+                                                   HEIGHTS_RESOLUTION) if boxes else None
+        return self._heights[categories]
 
     def _boxed_arm(self) -> Arm | None:
         """The static view's pieces as boxes on their joints, with the pairs it checks now (rebuilt when a piece moved or

@@ -13,14 +13,15 @@ paper (Grasp Ranking Strategy):
 
 Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
 the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones; the grasps of
-targets less confident than `doubtful_below` after every other one too). Stage 1 (static pose
+targets less confident than `doubtful_below`, and with `unseen_last` those whose pads leave the image of the scene's
+view, after every other one too). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
 corridor against the static cell; a chunk of candidates at a time, CollisionWorld.gripper_batch), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
 `motion.relaxed` categories not checked): the straight approach, closing, the straight lift
 until the part clears the rim, a free motion to the place pose carrying the part (played blended with the lift,
-the carry, where that is free too), and the free motion from the start to the pre-grasp (cheapest and likeliest
-to fail first); every
+the carry, where that is free too), and the free motion from the start to the pre-grasp (every category checked
+but `motion.pregrasp_relaxed`'s); every
 motion re-validated densely and timed within the arm's limits as the cell plays it
 (runtime/timing.py). The first candidate that passes both wins; too many stage-2 attempts
 or too long a search ends the plan (the pick loop then re-acquires).
@@ -28,6 +29,7 @@ or too long a search ends the plan (the pick loop then re-acquires).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections import Counter
@@ -265,6 +267,7 @@ class GraspPlanner:
             self.timeout = float(c["grasp"]["timeout"])
             self.diagnose = int(c["grasp"]["diagnose"])
             self.relaxed = frozenset(c["motion"]["relaxed"])
+            pregrasp_relaxed = frozenset(c["motion"]["pregrasp_relaxed"])
             motion = MotionConfig.from_recipe(c["motion"])
         except (KeyError, TypeError) as e:
             raise ConfigError(f"planning recipe lacks {e}; see recipes/planning/default.yaml") from e
@@ -282,8 +285,9 @@ class GraspPlanner:
             raise ConfigError(f"ranking.unseen_last must be true or false, got {self.unseen_last!r}")
         if not self.seen_margin >= 0:
             raise ConfigError(f"ranking.seen_margin is a distance (m) >= 0, got {self.seen_margin}")
-        if not self.relaxed <= ALL:
-            raise ConfigError(f"motion.relaxed lists unknown categories {sorted(self.relaxed - ALL)}; known: {CATEGORIES}")
+        for key, cats in (("relaxed", self.relaxed), ("pregrasp_relaxed", pregrasp_relaxed)):
+            if not cats <= ALL:
+                raise ConfigError(f"motion.{key} lists unknown categories {sorted(cats - ALL)}; known: {CATEGORIES}")
         self.kin, self.world, self.gripper, self.candidates = kin, world, gripper, candidates
         # during the approach; to the micrometre: a part's grasps come in a few widths, give or take float noise, and
         # each distinct opening is a batch (CollisionWorld.gripper_batch)
@@ -298,13 +302,14 @@ class GraspPlanner:
         self.pads, pad_of = np.unique(np.round(every, 9), axis=0, return_inverse=True)
         self.pad_of = pad_of.reshape(-1, 2)
         lo, hi = self.pads.min(axis=0), self.pads.max(axis=0)
-        self.pad_box = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        self.pad_box = np.array(list(itertools.product(*zip(lo, hi))))
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)
         self.T_world_place = np.asarray(T_world_place, dtype=np.float64)
         self.motion = MotionPlanner(kin, world, motion, v_max, a_max, int(c.get("seed", 0)))
         self.strict = ALL - self.relaxed
+        self.strict_pregrasp = ALL - pregrasp_relaxed  # the move to the pre-grasp
 
     @classmethod
     def from_recipes(cls, bundle: Any, planning: Any, robot: Any, cell: Any, gripper: Gripper) -> GraspPlanner:
@@ -477,8 +482,9 @@ class GraspPlanner:
 
     def recheck(self, plan: PickPlan, scene: Scene) -> str | None:
         """Why stage 1 would now refuse the plan's grasp in `scene`, a later view of the plan's own targets (what
-        moved since the plan's view is in its voxels), or None: the gripper at the grasp, and the arm at the grasp
-        and at the pre-grasp, against everything."""
+        moved since the plan's view is in its voxels), or why stage 2 its move to the pre-grasp, or None: the gripper
+        at the grasp, and the arm at the grasp and at the pre-grasp, against everything; the move to the pre-grasp as
+        the plan checked it (what a pick since may have moved lies in its way)."""
         self.load(scene)
         w, approach = self.world, plan.phase("approach")
         try:
@@ -491,6 +497,10 @@ class GraspPlanner:
                 return "stage1: arm in collision at the grasp"
             if w.robot_collides(approach.start, ALL):
                 return "stage1: arm in collision at the pre-grasp"
+            moved = self.strict_pregrasp - {"static"}  # the static cell does not move
+            to_pre = plan.phase("to_pregrasp")
+            if moved and self.motion.checked("to_pregrasp", to_pre.waypoints, moved, to_pre.speed) is None:
+                return "stage2: no motion to the pre-grasp"
             return None
         finally:
             w.allow(None)
@@ -537,7 +547,7 @@ class GraspPlanner:
             return "stage2: no motion to the place pose"
         w.hold(None)
         w.set_opening(opening)
-        to_pre = mp.free("to_pregrasp", q_start, q_pre, check)
+        to_pre = mp.free("to_pregrasp", q_start, q_pre, self.strict_pregrasp)
         if to_pre is None:
             return "stage2: no motion to the pre-grasp"
         return PickPlan(p, targets.ids[p].item(), str(self.candidates.ids[m]), score, T, float(self.candidates.width[m]),

@@ -115,7 +115,13 @@ motion:                    # stage 2: joint waypoints the robot plays blended, f
                            #   exact poses (poses=oracle), 10 min: with the sim gripper that sank its pads into the part, 1.0
                            #   -> shallow grasps 74 %, SR 83 %, 687 MPPH; 0.5 -> 91 %, 96 %, 721. With the pads squeezing from
                            #   first contact (cell.gripper.contact_fraction): 1.0 -> 85 %, 93.1 %, 808; 0.5 -> 86 %, 94.0 %, 756
-  relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched)
+  relaxed: [targets, voxels]  # not checked in stage 2 (paper: voxels relaxed, neighbours may be touched) ...
+  pregrasp_relaxed: []     # ... but in the move to the pre-grasp (a free motion: it need touch nothing), these only; a recheck
+                           #   checks that move again in its later view. Checked against the static cell only, an RRTConnect
+                           #   path (where the straight and via paths meet the bin) may run through the heap: part B,
+                           #   s32_new30's stop at minute 12.5 (the gripper through 8 parts, 4 of them targets) and
+                           #   s31_final30's at 18.0 were such paths, 4-5 waypoints; planned again relaxed, 8 of s31_final30's
+                           #   533 moves to the pre-grasp met its scene model
 
 viewpoints:                # camera poses on a hemisphere over the bin (paper, Pose Camera selection)
   working_distance: 0.45   # m, camera origin to the aim point: the bin's floor centre, or with follow_heap the heap's top

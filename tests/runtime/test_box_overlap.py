@@ -188,9 +188,32 @@ def test_the_arm_screen_clears_only_free_configurations_and_most_of_them(state):
     assert collides.sum() > 150 and (~collides).sum() > 150  # walls, floor, table and the arm itself; free space
     assert not np.any(clear & collides)
     assert clear.sum() >= 0.85 * (~collides).sum()
-    assert not w.robot_screen(Q, ["static", "voxels"]).any()  # only the static cell is screened ...
-    assert w.robot_screen(Q, []).all()  # ... and nothing checked is nothing met
+    assert np.array_equal(w.robot_screen(Q, ["static", "voxels"]), clear)  # no voxels: the static cell's verdict
+    assert w.robot_screen(Q, []).all()  # nothing checked is nothing met
     w.hold(None)
+
+
+@pytest.mark.parametrize("clearance", [0.0, 0.004])
+def test_the_arm_screen_clears_the_heap_only_where_coal_finds_it_free(clearance):
+    """A pile of parts (targets) and the surfaces of more (voxels): what the screen clears of them, the box bounding
+    them grown by each piece's clearance, coal finds free, with or without the static cell; above the heap it
+    clears most configurations."""
+    from planning_cell import pile, recipes, surface_points
+
+    planning, _, _ = recipes()
+    cell = make_cell(OmegaConf.merge(planning, {"grasp": {"part_clearance": clearance}}))
+    w = cell.world
+    poses = pile(30, cell.T_world_bin, seed=3)
+    w.set_scene(cell.static, poses[:20], octree(surface_points(poses[20:]), 0.005))
+    w.allow(0)
+    w.set_opening(0.04)
+    Q = arm_configurations(cell, np.random.default_rng(12))
+    for check in (["targets", "voxels"], ["static", "targets", "voxels"], ["voxels"]):
+        clear = w.robot_screen(Q, check)
+        collides = np.array([w.robot_collides(q, check) for q in Q])
+        assert collides.sum() > 30 and not np.any(clear & collides), check
+        assert clear.sum() >= 0.5 * (~collides).sum(), check
+    w.allow(None)
 
 
 def test_arm_pairs_whose_distance_no_joint_changes_are_not_checked():

@@ -345,3 +345,44 @@ def test_a_plan_made_again_in_a_scene_with_more_obstacles_resumes_after_the_refu
     assert again.candidate == full.candidate and s_again.tried < s_full.tried
     with pytest.raises(InputError, match="no such candidate"):
         P.plan(later, cell.home, after=-1)
+
+
+def test_the_move_to_the_pre_grasp_keeps_clear_of_voxels_and_a_recheck_sees_what_came_into_its_way():
+    """A part planned alone; then voxels (a part a pick since moved, say) where its move to the pre-grasp passes, far
+    from the grasp and the pre-grasp: the recheck refuses the plan, and a plan made with them goes round them. With the
+    move relaxed as the approach is (pregrasp_relaxed: targets, voxels), the recheck holds and the plan goes through."""
+    from omegaconf import OmegaConf
+
+    from planning_cell import recipes
+
+    planning, _, _ = recipes()
+    cells = {relaxed: make_cell(OmegaConf.merge(planning, {"motion": {"pregrasp_relaxed": list(relaxed)}}))
+             for relaxed in ((), ("targets", "voxels"))}
+    strict, loose = cells[()], cells[("targets", "voxels")]
+    target = upright(strict, 0.08, 0.0)[None]
+    plan, _ = strict.planner.plan(make_scene(target, static=strict.static), strict.home)
+    assert plan is not None
+    to_pre = plan.phase("to_pregrasp")
+    P = strict.kin
+    path = sampled(to_pre, 40)
+    pre = P.fk(to_pre.end)[:3, 3]
+    far = [q for q in path if np.linalg.norm(P.fk(q)[:3, 3] - pre) > 0.12]
+    q_mid = far[len(far) // 2]
+    pads = [b.T[:3, 3] for b in strict.gripper.finger_boxes(plan.opening) if b.name.startswith("pad")]
+    T_mid = P.fk(q_mid)
+    pts = np.concatenate([blob((T_mid @ np.append(p, 1.0))[:3], half=0.012) for p in pads])
+    blocked = make_scene(target, static=strict.static, voxel_points=pts, voxel_size=0.004)
+    assert strict.planner.recheck(plan, blocked) == "stage2: no motion to the pre-grasp"
+    assert loose.planner.recheck(plan, blocked) is None
+
+    around, _ = strict.planner.plan(blocked, strict.home)
+    assert around is not None
+    w = strict.world
+    w.allow(around.target)
+    w.set_opening(around.opening)
+    assert not any(w.robot_collides(q, ["voxels"]) for q in sampled(around.phase("to_pregrasp"), 40))
+    through, _ = loose.planner.plan(blocked, loose.home)
+    assert through is not None
+    loose.world.allow(through.target)
+    loose.world.set_opening(through.opening)
+    assert any(loose.world.robot_collides(q, ["voxels"]) for q in sampled(through.phase("to_pregrasp"), 40))
