@@ -232,25 +232,30 @@ def test_a_negative_via_rise_is_refused():
         MotionConfig.from_recipe(OmegaConf.merge(planning.motion, {"via_rise": -0.1}))
 
 
+def two_parts(ranking: dict) -> tuple[object, np.ndarray, np.ndarray]:
+    """A cell planning with these ranking values; two upright parts in its bin, the first 30 mm higher (ranked first
+    on height), the second at bin x +0.08 m; and a ring of voxel points around the second, from the floor to above its
+    top, that no finger reaches past."""
+    from planning_cell import LENGTH
+
+    planning, _, _ = recipes()
+    cell = make_cell(OmegaConf.merge(planning, {"ranking": ranking}))
+    top = LENGTH / 2
+    poses = np.stack([cell.T_world_bin @ transform(t=(-0.08, 0.0, top + 0.03)), cell.T_world_bin @ transform(t=(0.08, 0.0, top))])
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    ring = np.stack([0.08 + 0.03 * np.cos(a), 0.03 * np.sin(a)], axis=1)
+    pts = np.concatenate([np.c_[ring, np.full(len(a), z)] for z in np.arange(0.005, 2 * top + 0.01, 0.004)])
+    return cell, poses, pts @ cell.T_world_bin[:3, :3].T + cell.T_world_bin[:3, 3]
+
+
 @pytest.mark.parametrize("doubtful_below", [0.0, 0.2])
 def test_doubtful_targets_are_a_fallback_when_the_recipe_says_so(doubtful_below):
     """Two upright parts, the higher one (ranked first on height) known with confidence 0.1: with doubtful_below 0.2
     the confident one is planned, the doubtful one only once voxels around the confident one block it; with 0, the
     doubtful one wins outright."""
-    from planning_cell import LENGTH
-
-    planning, _, _ = recipes()
-    planning = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "doubtful_below": doubtful_below}})
-    cell = make_cell(planning)
-    top = LENGTH / 2
-    poses = np.stack([cell.T_world_bin @ transform(t=(-0.08, 0.0, top + 0.03)), cell.T_world_bin @ transform(t=(0.08, 0.0, top))])
+    cell, poses, pts = two_parts({"top_fraction": 1.0, "doubtful_below": doubtful_below})
     plan, _ = cell.planner.plan(make_scene(poses, confidence=[0.1, 0.5], static=cell.static), cell.home)
     assert plan is not None and plan.target == (1 if doubtful_below else 0)
-    # a ring of voxels around the confident part, from the floor to above its top: no finger reaches it
-    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-    ring = np.stack([0.08 + 0.03 * np.cos(a), 0.03 * np.sin(a)], axis=1)
-    pts = np.concatenate([np.c_[ring, np.full(len(a), z)] for z in np.arange(0.005, 2 * top + 0.01, 0.004)])
-    pts = pts @ cell.T_world_bin[:3, :3].T + cell.T_world_bin[:3, 3]
     plan, stats = cell.planner.plan(make_scene(poses, confidence=[0.1, 0.5], static=cell.static, voxel_points=pts,
                                                voxel_size=0.004), cell.home)
     assert plan is not None and plan.target == 0, stats.failures
@@ -282,12 +287,8 @@ def test_grasps_the_view_did_not_see_are_a_fallback_when_the_recipe_says_so(unse
 
     from pickalo.runtime.scene import View
 
-    planning, _, _ = recipes()
-    planning = OmegaConf.merge(planning, {"ranking": {"top_fraction": 1.0, "unseen_last": unseen_last}})
-    cell = make_cell(planning)
-    top = LENGTH / 2
-    poses = np.stack([cell.T_world_bin @ transform(t=(-0.08, 0.0, top + 0.03)), cell.T_world_bin @ transform(t=(0.08, 0.0, top))])
-    eye = (cell.T_world_bin @ transform(t=(0.08, 0.0, 2 * top + 0.45)))[:3, 3]
+    cell, poses, pts = two_parts({"top_fraction": 1.0, "unseen_last": unseen_last})
+    eye = (cell.T_world_bin @ transform(t=(0.08, 0.0, LENGTH + 0.45)))[:3, 3]
     view = View(transform(np.diag([1.0, -1.0, -1.0]), eye), np.array([[615.0, 0.0, 99.5], [0.0, 615.0, 99.5], [0.0, 0.0, 1.0]]),
                 200, 200)
     assert view.sees(poses, np.zeros((1, 3)), 0.0).tolist() == [[False], [True]]
@@ -297,10 +298,6 @@ def test_grasps_the_view_did_not_see_are_a_fallback_when_the_recipe_says_so(unse
     scene.view = view
     plan, _ = cell.planner.plan(scene, cell.home)
     assert plan is not None and plan.target == (1 if unseen_last else 0)
-    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)  # a ring of voxels around the seen part: no finger reaches it
-    ring = np.stack([0.08 + 0.03 * np.cos(a), 0.03 * np.sin(a)], axis=1)
-    pts = np.concatenate([np.c_[ring, np.full(len(a), z)] for z in np.arange(0.005, 2 * top + 0.01, 0.004)])
-    pts = pts @ cell.T_world_bin[:3, :3].T + cell.T_world_bin[:3, 3]
     blocked = make_scene(poses, static=cell.static, voxel_points=pts, voxel_size=0.004)
     blocked.view = view
     plan, stats = cell.planner.plan(blocked, cell.home)
