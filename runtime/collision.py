@@ -496,10 +496,10 @@ class CollisionWorld:
 
     def robot_screen(self, Q: F64, check: Iterable[str] = ALL) -> np.ndarray:
         """(K,) bool for configurations Q (K, 6): True where the boxes bounding the arm's pieces, its gripper's and a held
-        part's (grown by the pair's clearance) overlap neither the static boxes nor each other, nor the box bounding the
-        other checked categories' objects (targets, voxels: the heap), so robot_collides(q, check) is False; False where
-        only robot_collides can tell. One compiled call a category (~2 us a configuration against coal's ~11, ~18 for
-        the voxels); an arm with a piece it cannot bound gets all False."""
+        part's (grown by the pair's clearance) overlap neither the static boxes nor each other, and stay above the height
+        field of the other checked categories' objects (targets, voxels: the heap), so robot_collides(q, check) is
+        False; False where only robot_collides can tell. Compiled (~2 us a configuration against coal's ~11 for the
+        static cell, ~45 for the heap); an arm with a piece it cannot bound gets all False."""
         Q = np.asarray(Q, dtype=np.float64)
         if Q.ndim != 2 or Q.shape[1] != self.kin.model.nq:
             raise InputError(f"robot_screen takes (K, {self.kin.model.nq}) joint configurations, got shape {Q.shape}")
