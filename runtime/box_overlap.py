@@ -548,25 +548,27 @@ def _arm_above(Q: F64, parents: np.ndarray, placements: F64, axes: F64, joint: n
         _pieces_at(Q[k], parents, placements, axes, joint, lc, lR, ph, M, rot, A, c, R, e)
         for i in range(n):
             g = margin[i]
-            if not use[i] or c[i, 2] - e[i, 2] - g > peak:
+            bottom = c[i, 2] - e[i, 2] - g
+            if not use[i] or bottom > peak:
                 continue
             x0 = max(0, int(np.floor((c[i, 0] - e[i, 0] - g - origin[0]) / res)))
             x1 = min(X - 1, int(np.floor((c[i, 0] + e[i, 0] + g - origin[0]) / res)))
             y0 = max(0, int(np.floor((c[i, 1] - e[i, 1] - g - origin[1]) / res)))
             y1 = min(Y - 1, int(np.floor((c[i, 1] + e[i, 1] + g - origin[1]) / res)))
-            bottom = c[i, 2] - e[i, 2] - g
-            below = False
-            for x in range(x0, x1 + 1):
-                for y in range(y0, y1 + 1):
-                    if H[x, y] >= bottom:
-                        below = True
-                        break
-                if below:
-                    break
-            if below:
+            if _reaches(H, x0, x1, y0, y1, bottom):
                 out[k] = False
                 break
     return out
+
+
+@njit(cache=True)
+def _reaches(H: F64, x0: int, x1: int, y0: int, y1: int, z: float) -> bool:
+    """Whether any cell x0..x1, y0..y1 (inclusive) of the height field stands at z or higher."""
+    for x in range(x0, x1 + 1):
+        for y in range(y0, y1 + 1):
+            if H[x, y] >= z:
+                return True
+    return False
 
 
 @njit(cache=True)

@@ -23,7 +23,6 @@ fingers (`allow`); a grasped part rides with the gripper (`hold`).
 
 from __future__ import annotations
 
-import itertools
 import warnings
 from collections.abc import Iterable, Sequence
 from functools import cached_property
@@ -37,7 +36,7 @@ from pickalo.runtime import box_overlap
 from pickalo.runtime.box_overlap import Arm, Boxes, Cells, Heights, Mesh, Parts, Pieces
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
+from pickalo.runtime.geometry import F64, apply, axis_angle, box_corners, inverse, transform
 from pickalo.runtime.gripper import Gripper, coal_mesh
 from pickalo.runtime.kinematics import Kinematics
 from pickalo.runtime.scene import StaticBox
@@ -384,6 +383,9 @@ class CollisionWorld:
         self._extents: dict[str, tuple[F64, F64] | None] = {"targets": None, "voxels": None}  # each object's world box
         self._heights: dict[frozenset, Heights | None] = {}  # categories -> the height field of their objects
         self.set_scene([])
+        kinds = self._arm.views["static"].piece_kinds  # the boxed arm's pieces keep from the heap what the scene's views do
+        self._heap_margins = np.where((kinds == FINGER) | (kinds == BODY), float(part_clearance),
+                                      np.where(kinds == HELD, float(carry_clearance), 0.0))
 
     @classmethod
     def from_recipe(cls, kin: Kinematics, gripper: Gripper, part_mesh: tuple[np.ndarray, np.ndarray], grasp: Any,
@@ -456,8 +458,7 @@ class CollisionWorld:
             self._obstacles["targets"] = Parts(self._part_tree, poses)
         self._extents["targets"] = None
         if len(poses):  # each target's world box (its mesh's box, turned)
-            lo, hi = self.part_vertices.min(axis=0), self.part_vertices.max(axis=0)
-            corners = np.array(list(itertools.product(*zip(lo, hi))))
+            corners = box_corners(self.part_vertices.min(axis=0), self.part_vertices.max(axis=0))
             world = np.einsum("pij,kj->pki", poses[:, :3, :3], corners) + poses[:, None, :3, 3]
             self._extents["targets"] = (world.min(axis=1), world.max(axis=1))
         self._heights = {}
@@ -514,10 +515,8 @@ class CollisionWorld:
             ok = arm.clear(Q, self._obstacles["static"])
         scene = check - _STATIC
         if scene and ok.any() and (heights := self._heights_of(scene)) is not None:
-            kinds = self._arm.views["static"].piece_kinds
-            margins = np.where((kinds == FINGER) | (kinds == BODY), self._arm.part_clearance,
-                               np.where(kinds == HELD, self._arm.carry_clearance, 0.0))  # as the scene's views keep
-            ok[ok] = arm.above(Q[ok], heights, (kinds != HELD) | (self._held >= 0), margins)
+            use = (self._arm.views["static"].piece_kinds != HELD) | (self._held >= 0)
+            ok[ok] = arm.above(Q[ok], heights, use, self._heap_margins)
         return ok
 
     def _heights_of(self, categories: frozenset) -> Heights | None:

@@ -47,6 +47,13 @@ def apply(T: ArrayLike, points: ArrayLike) -> F64:
     return np.einsum("ij,...j->...i", T[:3, :3], P) + T[:3, 3]
 
 
+def box_corners(lo: ArrayLike, hi: ArrayLike) -> F64:
+    """(8, 3) corners of the axis-aligned box lo..hi."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=bool)
+    return np.where(pick, hi, lo)
+
+
 def axis_angle(axis: ArrayLike, angle: float) -> F64:
     """Rotation matrix about a (not necessarily unit) axis by `angle` radians (Rodrigues)."""
     a = np.asarray(axis, dtype=np.float64)

@@ -29,7 +29,6 @@ or too long a search ends the plan (the pick loop then re-acquires).
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections import Counter
@@ -43,7 +42,7 @@ from pickalo.runtime.cell import pose_from_recipe
 from pickalo.runtime.collision import ALL, BATCHED, CATEGORIES, CollisionWorld, cell_geometry
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
+from pickalo.runtime.geometry import F64, apply, axis_angle, box_corners, inverse, transform
 from pickalo.runtime.grasps import instantiate
 from pickalo.runtime.gripper import FLIP, Gripper
 from pickalo.runtime.kinematics import Kinematics
@@ -302,7 +301,7 @@ class GraspPlanner:
         self.pads, pad_of = np.unique(np.round(every, 9), axis=0, return_inverse=True)
         self.pad_of = pad_of.reshape(-1, 2)
         lo, hi = self.pads.min(axis=0), self.pads.max(axis=0)
-        self.pad_box = np.array(list(itertools.product(*zip(lo, hi))))
+        self.pad_box = box_corners(lo, hi)
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)

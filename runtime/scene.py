@@ -64,6 +64,11 @@ class View:
     width: int
     height: int
 
+    @classmethod
+    def of(cls, T_world_cam: F64, K: F64, image: NDArray) -> View:
+        """The view of a frame: its camera pose, intrinsics, and the size of its image (an (H, W, ...) array)."""
+        return cls(np.asarray(T_world_cam, dtype=np.float64), np.asarray(K, dtype=np.float64), image.shape[1], image.shape[0])
+
     def sees(self, T_world_frames: F64, points: F64, radius: float) -> NDArray[np.bool_]:
         """(F, N) bool: whether the ball of `radius` (m) around each of `points` (N, 3), given in each of the frames
         T_world_frames (F, 4, 4), lies within the camera's view: in front of it by `radius`, and as far inside each of
@@ -294,8 +299,8 @@ class SceneBuilder:
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
-        view = View(np.asarray(T_world_cam, dtype=np.float64), np.asarray(K, dtype=np.float64), depth.shape[1], depth.shape[0])
-        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), view, targets, static, occupied)
+        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), View.of(T_world_cam, K, depth), targets,
+                             static, occupied)
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
                 static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:

@@ -259,7 +259,7 @@ class Perception:
         known = [p for p, _ in self.stopped] + [carried]
         occupied = np.concatenate(known)
         measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
-        scene = self.builder.assemble(measured, View(T_world_cam, K, depth.shape[1], depth.shape[0]), targets, self.static, occupied)
+        scene = self.builder.assemble(measured, View.of(T_world_cam, K, depth), targets, self.static, occupied)
         self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
                     from_prior=sum(bool(e.info.get("prior")) for e in est),
