@@ -351,3 +351,11 @@ def test_a_doubtful_threshold_outside_the_confidence_range_is_refused():
     for bad in (-0.1, 1.5):
         with pytest.raises(ConfigError, match="doubtful_below"):
             make_cell(OmegaConf.merge(planning, {"ranking": {"doubtful_below": bad}}))
+
+
+def test_an_unknown_category_in_pregrasp_relaxed_is_refused():
+    from pickalo.runtime.errors import ConfigError
+
+    planning, _, _ = recipes()
+    with pytest.raises(ConfigError, match="motion.pregrasp_relaxed lists unknown categories"):
+        make_cell(OmegaConf.merge(planning, {"motion": {"pregrasp_relaxed": ["heap"]}}))
