@@ -13,8 +13,9 @@ paper (Grasp Ranking Strategy):
 
 Only the best `top_fraction` of the ranked list is tried, best first (with `shallow_last`,
 the cut's shallow grasps, made with a more negative grasps.depth_offset, after all its deeper ones; the grasps of
-targets less confident than `doubtful_below`, and with `unseen_last` those whose pads leave the image of the scene's
-view, after every other one too). Stage 1 (static pose
+targets less confident than `doubtful_below` after every other one too; last of all, as the gripper screen lets them
+through, those whose pads leave the image of the scene's view, `unseen_last`, and with `hidden_grasps: defer` those
+whose fingers' way lies behind what it saw, which `refuse` never tries). Stage 1 (static pose
 validation, every category strict): the gripper alone at the grasp (with its approach
 corridor against the static cell; a chunk of candidates at a time, CollisionWorld.gripper_batch), IK of the grasp, the arm at the
 grasp, IK of the pre-grasp, the arm at the pre-grasp. Stage 2 (trajectory,
@@ -42,11 +43,12 @@ from pickalo.runtime.cell import pose_from_recipe
 from pickalo.runtime.collision import ALL, BATCHED, CATEGORIES, CollisionWorld, cell_geometry
 from pickalo.runtime.config import to_plain
 from pickalo.runtime.errors import ConfigError, InputError
-from pickalo.runtime.geometry import F64, apply, axis_angle, box_corners, inverse, transform
+from pickalo.runtime.geometry import F64, apply, axis_angle, inverse, transform
 from pickalo.runtime.grasps import instantiate
 from pickalo.runtime.gripper import FLIP, Gripper
 from pickalo.runtime.kinematics import Kinematics
 from pickalo.runtime.motion import Motion, MotionConfig, MotionPlanner
+from pickalo.runtime.render import Raycaster
 from pickalo.runtime.scene import Scene, View
 from pickalo.runtime.symmetry import SymmetryGroup
 
@@ -55,6 +57,8 @@ STATIC_BLOCKED = "stage1: gripper against the static cell"  # plan()'s static ba
 GRIPPER_BLOCKED = "stage1: gripper in collision"  # ... its targets' and voxels' batches, and stage1's own check
 _BATCH_REASONS = tuple(STATIC_BLOCKED if c == "static" else GRIPPER_BLOCKED for c in BATCHED)  # plan()'s failures
 TERMS = ("align", "yaw", "conf", "height")
+HIDDEN_GRASPS = ("defer", "refuse", "ignore")  # ranking.hidden_grasps: what becomes of a grasp whose fingers' way the view did not see
+HIDDEN = "stage1: the fingers' way hidden from the view"
 
 
 @dataclass(frozen=True)
@@ -163,6 +167,9 @@ class PlanStats:
     tried: int = 0  # taken through stage 1
     skipped: int = 0  # of the cut, passed over up to plan(after=)'s candidate
     stage1_passed: int = 0
+    deferred: int = 0  # the gripper screen let through but set aside, tried (if the search gets there) after every other
+    #   one: the view did not see their fingers' way (unseen_last, and hidden_grasps: defer)
+    from_deferred: bool = False  # the plan is one of those
     failures: Counter = field(default_factory=Counter)  # reason -> count
     blockers: Counter = field(default_factory=Counter)  # when every candidate tried collided: collision category ->
     #   how many of a sample of them it blocks (with "sampled"), to tell a crowded heap from walls or phantom targets
@@ -245,9 +252,11 @@ class GraspPlanner:
     """Ranks grasp candidates and plans the first feasible pick (rank, stage 1, stage 2)."""
 
     def __init__(self, kin: Kinematics, world: CollisionWorld, gripper: Gripper, candidates: Candidates,
-                 centroid: F64, T_world_bin: F64, rim_z: float, T_world_place: F64, cfg: Any, v_max: F64, a_max: F64):
+                 centroid: F64, T_world_bin: F64, rim_z: float, T_world_place: F64, cfg: Any, v_max: F64, a_max: F64,
+                 part_mesh: Any = None):
         """`centroid`: the part's, object frame; `T_world_bin`: the bin frame (x its principal
-        axis); `rim_z`: world height of the bin's rim; `T_world_place`: the TCP at the release."""
+        axis); `rim_z`: world height of the bin's rim; `T_world_place`: the TCP at the release; `part_mesh` (a
+        trimesh, object frame): the part, to tell what a target hides of the fingers' way (None: no part hides it)."""
         c = to_plain(cfg)
         try:
             self.weights = Weights(**{k: float(c["ranking"]["weights"][k]) for k in TERMS})
@@ -258,6 +267,10 @@ class GraspPlanner:
             self.doubtful = float(c["ranking"]["doubtful_below"])
             self.unseen_last = c["ranking"]["unseen_last"]
             self.seen_margin = float(c["ranking"]["seen_margin"])
+            self.hidden_grasps = c["ranking"]["hidden_grasps"]
+            self.hidden_margin = float(c["ranking"]["hidden_margin"])
+            self.hidden_max = float(c["ranking"]["hidden_max"])
+            hidden_step = float(c["ranking"]["hidden_step"])
             self.pre_grasp = float(c["grasp"]["pre_grasp"])
             self.clearance = float(c["grasp"]["clearance"])
             self.lift = float(c["grasp"]["lift"])
@@ -284,6 +297,14 @@ class GraspPlanner:
             raise ConfigError(f"ranking.unseen_last must be true or false, got {self.unseen_last!r}")
         if not self.seen_margin >= 0:
             raise ConfigError(f"ranking.seen_margin is a distance (m) >= 0, got {self.seen_margin}")
+        if self.hidden_grasps not in HIDDEN_GRASPS:
+            raise ConfigError(f"ranking.hidden_grasps is one of {', '.join(HIDDEN_GRASPS)}, got {self.hidden_grasps!r}")
+        if not self.hidden_margin >= 0:
+            raise ConfigError(f"ranking.hidden_margin is a distance (m) >= 0, got {self.hidden_margin}")
+        if not 0 <= self.hidden_max < 1:
+            raise ConfigError(f"ranking.hidden_max is a fraction of the fingers' points in [0, 1), got {self.hidden_max}")
+        if not hidden_step > 0:
+            raise ConfigError(f"ranking.hidden_step is a distance (m) > 0, got {hidden_step}")
         for key, cats in (("relaxed", self.relaxed), ("pregrasp_relaxed", pregrasp_relaxed)):
             if not cats <= ALL:
                 raise ConfigError(f"motion.{key} lists unknown categories {sorted(cats - ALL)}; known: {CATEGORIES}")
@@ -293,15 +314,13 @@ class GraspPlanner:
         self.openings = np.round(np.minimum(candidates.width + 2 * self.clearance, gripper.stroke_max), 6)
         self.shallow = candidates.shallow()  # (M,) carried at motion.shallow_carry_speed
         self.late = self.shallow if shallow_last else None  # (M,) tried after the rest of the cut
-        # The pads' centres at each candidate's opening (object frame): what must lie in the view's image. A grasp and
-        # its flip share theirs: (U, 3) distinct ones, `pad_of` (M, 2) indexing them, and the corners of their box.
-        pads = {w: np.array([b.T[:3, 3] for b in gripper.finger_boxes(w) if b.name.startswith("pad")]) for w in set(self.openings.tolist())}
-        at = np.stack([pads[w] for w in self.openings.tolist()])
-        every = (np.einsum("mij,mkj->mki", candidates.T_obj_tcp[:, :3, :3], at) + candidates.T_obj_tcp[:, None, :3, 3]).reshape(-1, 3)
-        self.pads, pad_of = np.unique(np.round(every, 9), axis=0, return_inverse=True)
-        self.pad_of = pad_of.reshape(-1, 2)
-        lo, hi = self.pads.min(axis=0), self.pads.max(axis=0)
-        self.pad_box = box_corners(lo, hi)
+        # The pads' centres at each opening (TCP frame): what must lie in the view's image (unseen_last)
+        self.pad_centres = {w: np.array([b.center for b in gripper.finger_boxes(w) if b.name.startswith("pad")])
+                            for w in set(self.openings.tolist())}
+        # The fingers' way at each opening (TCP frame): pads and finger links over the approach, hidden_step apart
+        self.sweep = {w: np.concatenate([b.grid(hidden_step) for b in gripper.approach_boxes(w, self.pre_grasp) if b.side])
+                      for w in set(self.openings.tolist())}
+        self.raycaster = None if part_mesh is None else Raycaster([part_mesh])
         self.centroid = np.asarray(centroid, dtype=np.float64)
         self.T_world_bin = np.asarray(T_world_bin, dtype=np.float64)
         self.rim_z = float(rim_z)
@@ -326,7 +345,7 @@ class GraspPlanner:
         cand = Candidates.from_bundle(bundle, math.radians(step))
         return cls(kin, world, gripper, cand, np.asarray(bundle.part["centroid"], dtype=np.float64), T_world_bin, rim_z,
                    cls.place_pose(planning), planning, np.asarray(robot["speed"], dtype=np.float64),
-                   np.asarray(robot["acceleration"], dtype=np.float64))
+                   np.asarray(robot["acceleration"], dtype=np.float64), part_mesh=mesh)
 
     @staticmethod
     def place_pose(cfg: Any) -> F64:
@@ -351,13 +370,37 @@ class GraspPlanner:
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
         scores = self.rank(targets)
-        late = self.fallbacks(targets, scene.view)
+        late = self.fallbacks(targets)
         chunks = self.order(scores, late)
         stats.candidates = scores.size
         stats.cut = min(scores.size, int(math.ceil(self.top_fraction * scores.size - 1e-9)))
         stats.t_rank = time.perf_counter() - t0
         M = len(self.candidates)
         q_start = np.asarray(q_start, dtype=np.float64)
+        view = scene.view
+        depth = view is not None and view.depth is not None and self.hidden_grasps != "ignore"
+        deferred: list[tuple[int, int, int]] = []  # (p, m, flat index): tried after every other one
+
+        def attempt(p: int, m: int, candidate: int) -> PickPlan | str:
+            """Stage 1, then stage 2: the pick, or why the candidate fails."""
+            t1 = time.perf_counter()
+            s1 = self.stage1(targets, p, m, q_start, screened=True)
+            stats.t_stage1 += time.perf_counter() - t1
+            if isinstance(s1, str):
+                return s1
+            stats.stage1_passed += 1
+            t2 = time.perf_counter()
+            s2 = self.stage2(targets, p, m, q_start, *s1, score=float(scores[p, m]), candidate=candidate)
+            stats.t_stage2 += time.perf_counter() - t2
+            return s2
+
+        def spent() -> bool:
+            """Stage-2 attempts or time used up: give up, re-acquire."""
+            if stats.stage1_passed >= self.max_stage2 or time.thread_time() - c0 > self.timeout:
+                stats.failures["budget"] += 1
+                return True
+            return False
+
         try:
             for chunk in chunks:
                 if after is not None:  # resuming: up to `after`, every candidate is passed over
@@ -383,25 +426,30 @@ class GraspPlanner:
                     done = j + 1
                     if j == len(chunk):
                         break
-                    if stats.stage1_passed >= self.max_stage2 or time.thread_time() - c0 > self.timeout:
-                        stats.failures["budget"] += 1  # stage-2 attempts or time spent: give up, re-acquire
+                    if spent():
                         return None, stats
-                    stats.tried += 1
                     p, m = int(P_[j]), int(M_[j])
-                    t1 = time.perf_counter()
-                    s1 = self.stage1(targets, p, m, q_start, screened=True)
-                    stats.t_stage1 += time.perf_counter() - t1
-                    if isinstance(s1, str):
-                        stats.failures[s1] += 1
+                    hidden = depth and self.hidden(view, targets, p, m, T[j])
+                    if (hidden and self.hidden_grasps == "defer") or (
+                            not hidden and self.unseen_last and view is not None and self.unseen(view, m, T[j])):
+                        deferred.append((p, m, int(chunk[j])))
+                        stats.deferred += 1
                         continue
-                    stats.stage1_passed += 1
-                    t2 = time.perf_counter()
-                    s2 = self.stage2(targets, p, m, q_start, *s1, score=float(scores[p, m]), candidate=int(chunk[j]))
-                    stats.t_stage2 += time.perf_counter() - t2
-                    if isinstance(s2, str):
-                        stats.failures[s2] += 1
+                    stats.tried += 1
+                    if hidden:  # and refused
+                        stats.failures[HIDDEN] += 1
                         continue
-                    return s2, stats
+                    if isinstance(got := attempt(p, m, int(chunk[j])), PickPlan):
+                        return got, stats
+                    stats.failures[got] += 1
+            for p, m, k in deferred:
+                if spent():
+                    return None, stats
+                stats.tried += 1
+                if isinstance(got := attempt(p, m, k), PickPlan):
+                    stats.from_deferred = True
+                    return got, stats
+                stats.failures[got] += 1
         finally:
             stats.cpu_planning = time.thread_time() - c0
             self.world.allow(None)
@@ -427,27 +475,18 @@ class GraspPlanner:
             stats.blockers["sampled"] += 1
         self.world.allow(None)
 
-    def fallbacks(self, targets: Targets, view: View | None) -> np.ndarray | None:
+    def fallbacks(self, targets: Targets) -> np.ndarray | None:
         """(P, M) bool, the candidates tried only after every other one of the cut, or None (none are): with
-        shallow_last the shallow grasps; the grasps of the targets whose confidence is below doubtful_below; with
-        unseen_last the grasps whose pads, and `seen_margin` around them, leave the image of the scene's `view` (the
-        fingers would enter space it did not see: parts beyond the image's edge stopped 5 of 8 approaches on parts in
-        three 30-minute runs)."""
+        shallow_last the shallow grasps; the grasps of the targets whose confidence is below doubtful_below. (What
+        the view did not see, plan() tells candidate by candidate: unseen, hidden.)"""
         late = np.repeat((targets.confidence < self.doubtful)[:, None], len(self.candidates), axis=1)
         if self.late is not None:
             late |= self.late[None, :]
-        if self.unseen_last and view is not None and len(late):
-            # grasp by grasp only for the targets the view does not see the whole box of the pads of (within the
-            # view's frustum, shrunk by the margin, a convex set: the box's corners in it, every pad is)
-            edge = ~view.sees(targets.poses, self.pad_box, self.seen_margin).all(axis=1)
-            if edge.any():
-                seen = view.sees(targets.poses[edge], self.pads, self.seen_margin)  # (E, U)
-                late[edge] |= ~(seen[:, self.pad_of[:, 0]] & seen[:, self.pad_of[:, 1]])
         return late if late.any() else None
 
     def order(self, scores: F64, late: np.ndarray | None) -> Iterator[np.ndarray]:
-        """The flat indices of the top fraction in the order plan() tries them, a chunk at a time, the `late` ones
-        (fallbacks) after every other one of it."""
+        """The flat indices of the top fraction in the order plan() takes them up (the ones it defers aside), a chunk
+        at a time, the `late` ones (fallbacks) after every other one of it."""
         return ranked_chunks(scores, self.top_fraction, self.chunk, late, self.chunk_max)
 
     def grasp_pose(self, targets: Targets, p: int, m: int) -> F64:
@@ -455,6 +494,28 @@ class GraspPlanner:
 
     def opening(self, m: int) -> float:
         return float(self.openings[m])
+
+    def unseen(self, view: View, m: int, T_world_tcp: F64) -> bool:
+        """Whether a pad of candidate m's grasp at T_world_tcp, or seen_margin around it, leaves the image of `view`:
+        the fingers would enter space it did not see (parts beyond the image's edge stopped 5 of 8 approaches on parts
+        in three 30-minute runs)."""
+        return not view.sees(T_world_tcp[None], self.pad_centres[float(self.openings[m])], self.seen_margin).all()
+
+    def hidden(self, view: View, targets: Targets, p: int, m: int, T_world_tcp: F64) -> bool:
+        """Whether more than hidden_max of the fingers' way to candidate (p, m)'s grasp at T_world_tcp (their points
+        over the approach) lies more than hidden_margin behind the surfaces `view` saw, the target's own surface aside:
+        space it did not see, where a part hidden behind a wall or a neighbour may lie (2 of the 4 stops of two 30-minute
+        runs: the fingers went down behind the bin's wall as the camera saw it, 37 % of their way). What the target
+        hides is no surprise: counted, it flagged twice as many grasps, and no more of those that failed."""
+        gap, uv = view.behind(T_world_tcp, self.sweep[float(self.openings[m])])
+        hid = gap > self.hidden_margin
+        limit = self.hidden_max * len(gap)
+        if np.count_nonzero(hid) <= limit or self.raycaster is None:
+            return bool(np.count_nonzero(hid) > limit)
+        at = uv[hid]
+        own = self.raycaster.depths(inverse(view.T_world_cam) @ targets.poses[p], view.K, at)[0]
+        by_target = (own > 0) & (np.abs(own - view.depth_at(at)) <= self.hidden_margin)
+        return bool(np.count_nonzero(~by_target) > limit)
 
     def stage1(self, targets: Targets, p: int, m: int, q_seed: F64, screened: bool = False) -> tuple[F64, F64] | str:
         """(q_pregrasp, q_grasp), or why the candidate fails static validation (`screened`: the

@@ -56,18 +56,52 @@ class Target:
 
 @dataclass(frozen=True)
 class View:
-    """The camera a scene was seen from: what lies outside its image this view did not see (a part there is in the
-    scene only as far as an earlier view's voxels hold it)."""
+    """The camera a scene was seen from, and what it saw: what lies outside its image, or behind a surface it saw, this
+    view did not see (a part there is in the scene only as far as an earlier view's voxels hold it)."""
 
     T_world_cam: F64
     K: F64
     width: int
     height: int
+    depth: NDArray[np.float32] | None = field(default=None, repr=False)  # every `stride`-th pixel's depth (m, 0: none)
+    stride: int = 1
 
     @classmethod
-    def of(cls, T_world_cam: F64, K: F64, image: NDArray) -> View:
-        """The view of a frame: its camera pose, intrinsics, and the size of its image (an (H, W, ...) array)."""
-        return cls(np.asarray(T_world_cam, dtype=np.float64), np.asarray(K, dtype=np.float64), image.shape[1], image.shape[0])
+    def of(cls, T_world_cam: F64, K: F64, depth: NDArray, stride: int = 1) -> View:
+        """The view of a frame: its camera pose, intrinsics, and its depth image (H, W), kept every `stride`-th pixel."""
+        d = np.asarray(depth, dtype=np.float32)
+        return cls(np.asarray(T_world_cam, dtype=np.float64), np.asarray(K, dtype=np.float64), d.shape[1], d.shape[0],
+                   np.ascontiguousarray(d[::stride, ::stride]), int(stride))
+
+    def behind(self, T_world_frame: F64, points: F64) -> tuple[F64, NDArray[np.int64]]:
+        """(N,) m by which each of `points` (N, 3, in the frame T_world_frame) lies behind the surface this view saw at
+        its pixel (the nearest kept one): its camera-frame z less the depth there, NaN where the view has no depth
+        there (a hole, or no depth kept) or the point lies out of its image or behind the camera; and (N, 2) those
+        pixels (u, v), (-1, -1) where the point is out of the image."""
+        P = apply(inverse(self.T_world_cam) @ np.asarray(T_world_frame, dtype=np.float64), points)
+        gap, uv = np.full(len(P), np.nan), np.full((len(P), 2), -1, np.int64)
+        if self.depth is None:
+            return gap, uv
+        z = P[:, 2]
+        front = np.flatnonzero(z > 1e-6)
+        px = P[front, :2] / z[front, None] @ self.K[:2, :2].T + self.K[:2, 2]
+        cell = np.rint(px / self.stride).astype(np.int64)  # (column, row) of the kept pixels
+        h, w = self.depth.shape
+        inside = ((px > -0.5) & (px < (self.width - 0.5, self.height - 0.5))).all(axis=1) & (cell < (w, h)).all(axis=1)
+        front, cell = front[inside], cell[inside]
+        d = self.depth[cell[:, 1], cell[:, 0]]
+        uv[front] = cell * self.stride
+        gap[front[d > 0]] = (z[front] - d)[d > 0]
+        return gap, uv
+
+    def depth_at(self, uv: NDArray[np.int64]) -> F64:
+        """(N,) the depth this view kept at pixels (u, v) that `behind` gave (0: none there, or out of the image)."""
+        uv = np.asarray(uv, dtype=np.int64).reshape(-1, 2)
+        out = np.zeros(len(uv))
+        ok = (uv >= 0).all(axis=1)
+        if self.depth is not None:
+            out[ok] = self.depth[uv[ok, 1] // self.stride, uv[ok, 0] // self.stride]
+        return out
 
     def sees(self, T_world_frames: F64, points: F64, radius: float) -> NDArray[np.bool_]:
         """(F, N) bool: whether the ball of `radius` (m) around each of `points` (N, 3), given in each of the frames
@@ -123,6 +157,8 @@ class Scene:
         if self.view is not None:
             v = self.view
             extra = {**extra, "T_world_cam": v.T_world_cam, "K": v.K, "image_size": np.array([v.width, v.height])}
+            if v.depth is not None:  # half floats: 0.25 mm steps at 0.25-0.5 m, the depth's own noise
+                extra = {**extra, "view_depth": v.depth.astype(np.float16), "view_stride": np.array(v.stride)}
         with open(tmp, "wb") as f:
             np.savez_compressed(f, target_ids=np.array([t.id for t in self.targets], dtype=np.int64),
                                 target_poses=np.array([t.T_world_obj for t in self.targets], dtype=np.float64).reshape(-1, 4, 4),
@@ -133,14 +169,16 @@ class Scene:
     @classmethod
     def load(cls, path: Path, static: Sequence[StaticBox]) -> tuple[Scene, dict[str, np.ndarray]]:
         """A scene `save` wrote, in the static cell given, and its extra arrays (the view's among them: the camera pose
-        T_world_cam, K, image_size; a scene saved without K and image_size has no view)."""
+        T_world_cam, K, image_size, view_depth, view_stride; a scene saved without K and image_size has no view, one
+        without view_depth a view with no depth)."""
         with np.load(Path(path)) as z:
             d = {k: z[k] for k in z.files}
         targets = [Target(int(i), T, float(c)) for i, T, c in zip(d.pop("target_ids"), d.pop("target_poses"), d.pop("confidence"))]
         voxels, size = d.pop("voxels"), float(d.pop("voxel_size"))
         view = None
         if {"T_world_cam", "K", "image_size"} <= d.keys():
-            view = View(d["T_world_cam"], d["K"], *(int(n) for n in d["image_size"]))
+            depth = d["view_depth"].astype(np.float32) if "view_depth" in d else None
+            view = View(d["T_world_cam"], d["K"], *(int(n) for n in d["image_size"]), depth, int(d.get("view_stride", 1)))
         return cls(targets, list(static), voxels, size, coal.makeOctree(voxels, size) if len(voxels) else None, view), d
 
     def export_glb(self, path: Path, model: PartModel) -> None:
@@ -299,8 +337,8 @@ class SceneBuilder:
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
-        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), View.of(T_world_cam, K, depth), targets,
-                             static, occupied)
+        view = View.of(T_world_cam, K, depth, int(self.cfg.stride))
+        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), view, targets, static, occupied)
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
                 static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:

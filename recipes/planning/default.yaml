@@ -29,13 +29,29 @@ ranking:                   # S(g) = w1 S_align + w2 S_yaw + w3 S_conf + w4 S_hei
                            #   9.5 -> 2.7 %, 788 -> 899 MPPH (that run also had the sim gripper's stall fix and the carry's
                            #   verdict), planning CPU p95 119 -> 223 ms
   unseen_last: true        # grasps whose pads (and seen_margin around them) leave the image of the frame the scene was built from
-                           #   are tried after every other one of the cut, as the shallow ones: a fallback. The fingers would
-                           #   enter space that view did not see. Part B, three 30-minute runs (s31_base30, s31_new30,
+                           #   are tried after every other one of the cut, the shallow and doubtful ones too: a fallback (told
+                           #   as the gripper screen lets each through, ~20 us; a (targets x grasps) mask cost ~2 ms a plan). The
+                           #   fingers would enter space that view did not see. Part B, three 30-minute runs (s31_base30, s31_new30,
                            #   s31_final30): 5 of the 8 approaches stopped by a part met one beyond the image's edge, its
                            #   neighbour target at the edge; of s31_new30's attempts, 4 of the 53 whose fingers reached > 50 px
                            #   beyond the image ended in a protective stop, 1 of the 403 within it
   seen_margin: 0.02        # m around each pad centre (the pad's half diagonal is 19 mm): the ball this big around it must project
                            #   within the image (~30 px at the 0.45 m working distance)
+  hidden_grasps: refuse    # grasps whose fingers' way (pads and finger links over the approach, hidden_step apart) lies, more
+                           #   than hidden_max of it, more than hidden_margin behind the surfaces the scene's view saw (its depth
+                           #   at their pixels; the target's own surface aside) are: defer: tried after every other one of the
+                           #   cut, a fallback | refuse: not tried | ignore: tried as any other. That space the view did not
+                           #   see: a part hidden behind the bin's wall or a neighbour may lie there. Part B, two 30-minute
+                           #   runs (s32_pre30, s32_rep30): 2 of their 4 stops sent the fingers 37-39 % of their way behind the
+                           #   wall nearest the camera, 2 3-4 % behind parts in front (the true scene rendered, work/occluded.py).
+                           #   Their 1079 scenes planned again, the true depth standing in for the unsaved one (work/hiddenab.py):
+                           #   hidden grasps in 56 scenes' search; 3 of the 4 stops' plans changed (one to another part), the
+                           #   fourth's only feasible grasp was hidden: defer kept it, refuse made it an early exit, the one plan
+                           #   refuse lost of s32_pre30's 541 scenes (and the one scene where defer took its fallback). Planning
+                           #   CPU p50 +1-2 ms
+  hidden_margin: 0.01      # m: a point this much behind what the view saw there (depth noise, a finger grazing an edge: no)
+  hidden_max: 0.02         # the fraction of the fingers' points that may lie behind (a point stands for ~8 mm of finger)
+  hidden_step: 0.008       # m between the fingers' points (536 of them: ~0.13 ms a candidate, of the candidates stage 1 takes)
   chunk: 64                # candidates sorted and screened (static cell, voxels: one batch each) at a time, best first ...
   chunk_max: 512           # ... each chunk twice the last up to this: a plan tries ~2500 candidates in a crowded bin, and
                            #   each chunk costs ~0.5 ms whatever its size (one batch per opening and category; an

@@ -389,7 +389,7 @@ class PickLoop:
             "viewpoint": job.view.index, "track": plan.track_id, "confidence": pick.confidence, "grasp_id": plan.grasp_id,
             "score": plan.score, "width_planned": plan.width, "compute_s": res.compute_s, "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "collisions": [],
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "after", "skipped", "failures", "targets", "voxels", "instances",
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "tried", "after", "skipped", "deferred", "from_deferred", "failures", "targets", "voxels", "instances",
                                     "poses", "from_prior", "rejected", "carried", "heap_z", *STEP_TIMES, "scene") if k in info},
         }
         if self.truth is not None and (gt := self.truth(pick.T_world_obj)) is not None:
@@ -502,7 +502,7 @@ class PickLoop:
             "kind": "early_exit", "iteration": self.iteration, "viewpoint": job.view.index, "compute_s": res.compute_s,
             "compute_cpu_s": res.cpu_s,
             "wait_s": wait, "reason": "no feasible grasp in the top fraction" if info.get("targets") else "no validated pose",
-            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "targets", "voxels",
+            **{k: info[k] for k in ("planning_ms", "planning_cpu_ms", "failures", "blockers", "tried", "deferred", "targets", "voxels",
                                     "instances", "poses", "from_prior", "carried", "heap_z", *STEP_TIMES, "scene") if k in info},
         }
         self.iteration += 1

@@ -53,7 +53,7 @@ class Pick:
     targets: tuple[Target, ...]  # the plan's scene's targets (plan.target indexes them): they explain a later view
     centre: F64  # (3,) the target's centroid in the world: what disturb_radius is measured from
     voxels: F64  # (N, 3) the plan's scene's occupied cube centres: a later view adds its own to them
-    seen: View | None  # the plan's scene's view (GraspPlanner.fallbacks: which grasps it did not see)
+    seen: View | None  # the plan's scene's view (GraspPlanner.unseen, hidden: which grasps it did not see)
 
     @property
     def start(self) -> F64:
@@ -259,7 +259,8 @@ class Perception:
         known = [p for p, _ in self.stopped] + [carried]
         occupied = np.concatenate(known)
         measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
-        scene = self.builder.assemble(measured, View.of(T_world_cam, K, depth), targets, self.static, occupied)
+        scene = self.builder.assemble(measured, View.of(T_world_cam, K, depth, int(self.builder.cfg.stride)), targets,
+                                      self.static, occupied)
         self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
                     from_prior=sum(bool(e.info.get("prior")) for e in est),
@@ -313,6 +314,7 @@ class PickPipeline:
         if after is not None:
             info["after"] = after
         info.update(candidates=stats.candidates, cut=stats.cut, skipped=stats.skipped, tried=stats.tried, stage1_passed=stats.stage1_passed,
+                    deferred=stats.deferred, from_deferred=stats.from_deferred,
                     failures=dict(stats.failures), blockers=dict(stats.blockers), planning_ms=stats.t_planning * 1e3, planning_cpu_ms=stats.cpu_planning * 1e3, rank_ms=stats.t_rank * 1e3,
                     stage1_ms=stats.t_stage1 * 1e3, stage2_ms=stats.t_stage2 * 1e3, scene_ms=stats.t_scene * 1e3,
                     planning_timeout=bool(stats.failures.get("budget")) and stats.cpu_planning >= self.planner.timeout)

@@ -78,7 +78,7 @@ def make_cell(planning=None, grasps=None, symmetry: SymmetryGroup = CYLINDER, de
     T, w, ids = cylinder_grasps() if grasps is None else grasps
     cand = Candidates.build(T, w, ids, np.zeros(len(ids)) if depth is None else depth, symmetry, np.deg2rad(planning.ranking.symmetry_step_deg))
     planner = GraspPlanner(kin, world, gripper, cand, np.zeros(3), T_world_bin, rim_z, GraspPlanner.place_pose(planning), planning,
-                           np.array(robot.speed, dtype=float), np.array(robot.acceleration, dtype=float))
+                           np.array(robot.speed, dtype=float), np.array(robot.acceleration, dtype=float), part_mesh=mesh)
     return Cell(planning, robot, gripper, kin, world, planner, static, T_world_bin, home)
 
 

@@ -222,7 +222,35 @@ def test_a_saved_scene_loads_as_it_was(tmp_path):
     Scene(targets, static, voxels, 0.005, None, view).save(tmp_path / "v.npz", q_start=np.arange(6.0))
     again, _ = Scene.load(tmp_path / "v.npz", static)
     assert np.array_equal(again.view.T_world_cam, view.T_world_cam) and np.array_equal(again.view.K, view.K)
-    assert (again.view.width, again.view.height) == (640, 480)
+    assert (again.view.width, again.view.height) == (640, 480) and again.view.depth is None
+    depth = np.random.default_rng(1).uniform(0.3, 0.6, (480, 640)).astype(np.float32)
+    depth[:10] = 0.0
+    seen = View.of(view.T_world_cam, view.K, depth, 3)
+    assert seen.depth.shape == (160, 214) and (seen.width, seen.height, seen.stride) == (640, 480, 3)
+    Scene(targets, static, voxels, 0.005, None, seen).save(tmp_path / "d.npz")
+    again, _ = Scene.load(tmp_path / "d.npz", static)
+    assert again.view.stride == 3 and again.view.depth.dtype == np.float32
+    assert np.abs(again.view.depth - depth[::3, ::3]).max() <= 3e-4 and (again.view.depth[:4] == 0).all()  # half floats
+
+
+def test_a_view_tells_how_far_behind_what_it_saw_a_point_lies():
+    """A camera at the origin looking along +z, 100 x 80 px, f 100 px, kept every 2nd pixel; it saw a wall at 2 m and a
+    hole (no depth) in its image's top left quarter."""
+    K = np.array([[100.0, 0.0, 49.5], [0.0, 100.0, 39.5], [0.0, 0.0, 1.0]])
+    depth = np.full((80, 100), 2.0, np.float32)
+    depth[:40, :50] = 0.0
+    view = View.of(np.eye(4), K, depth, 2)
+    pts = np.array([[0.1, 0.1, 1.5], [0.1, 0.1, 2.5], [-0.1, -0.1, 2.5], [0.6, 0.1, 1.0], [0.1, 0.1, -1.0]])
+    gap, uv = view.behind(np.eye(4), pts)
+    assert np.allclose(gap[:2], [-0.5, 0.5]) and np.isnan(gap[2:]).all()  # in front, behind; a hole, out of the image, behind the camera
+    # (0.1, 0.1) at z 1.5 is pixel (56.2, 46.2): the nearest kept pixel (56, 46); out of the image (-1, -1)
+    assert uv[0].tolist() == [56, 46] and uv[3].tolist() == [-1, -1] and uv[4].tolist() == [-1, -1]
+    assert view.depth_at(uv).tolist() == [2.0, 2.0, 0.0, 0.0, 0.0]
+    moved = View.of(transform(t=(0.0, 0.0, -0.5)), K, depth, 2)  # 0.5 m further back: the same points 0.5 m deeper
+    assert np.allclose(moved.behind(np.eye(4), pts[:2])[0], [0.0, 1.0])
+    frame = transform(t=(0.0, 0.0, 0.5))  # points given in a frame 0.5 m out: 0.5 m deeper too
+    assert np.allclose(view.behind(frame, pts[:2])[0], [0.0, 1.0])
+    assert np.isnan(View(np.eye(4), K, 100, 80).behind(np.eye(4), pts)[0]).all()  # no depth kept: nothing known
 
 
 def test_unique_cells_equals_numpys_row_unique():

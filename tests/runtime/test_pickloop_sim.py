@@ -125,6 +125,9 @@ def test_picks_parts_out_of_the_bin(bundle_b, cache, tmp_path):
         scene, extra = Scene.load(tmp_path / "run" / r["scene"], static)
         assert len(scene.targets) == r["targets"] and len(scene.voxels) == r["voxels"] and (scene.octree is None) == (not r["voxels"])
         assert extra["q_start"].shape == (6,) and extra["T_world_cam"].shape == (4, 4)
+        # ... with the depth its view saw (planning.ranking.hidden_grasps reads it), every scene.stride-th pixel
+        v, stride = scene.view, int(cfg.perception.scene.stride)
+        assert v.stride == stride and v.depth.shape == (-(-v.height // stride), -(-v.width // stride)) and (v.depth > 0).mean() > 0.5
         # The simulator's truth of the frame: every part in the cell, each target estimated on one of them.
         assert extra["truth_poses"].shape == (len(extra["truth_ids"]), 4, 4) and len(extra["truth_ids"]) >= 8 - removed
         near = [np.linalg.norm((extra["truth_poses"] @ c)[:, :3] - (t.T_world_obj @ c)[:3], axis=1).min() for t in scene.targets]

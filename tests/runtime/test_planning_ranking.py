@@ -304,34 +304,106 @@ def test_grasps_the_view_did_not_see_are_a_fallback_when_the_recipe_says_so(unse
     assert plan is not None and plan.target == 0, stats.failures
 
 
-def test_the_unseen_grasps_are_those_whose_pads_leave_the_image_grasp_by_grasp():
-    """A pile under a camera whose image edge cuts through it: the planner's fallbacks (the targets it finds wholly in
-    view skipped, each other grasp's two pads tested) are exactly the grasps with a pad whose margin ball leaves the image,
-    tested one by one; some targets have such grasps, some none, some only such."""
+def looking_down(cell, depth_of) -> object:
+    """A 640 x 480 view 0.45 m over the parts' tops, straight down on the bin's centre, whose depth at each kept pixel
+    (every 2nd) is depth_of(bin-frame (x, y) of the floor point it looks at, the camera's height over the floor)."""
+    from planning_cell import LENGTH
+
+    from pickalo.runtime.scene import View
+
+    K = np.array([[615.0, 0.0, 319.5], [0.0, 615.0, 239.5], [0.0, 0.0, 1.0]])
+    height = LENGTH + 0.45
+    T = cell.T_world_bin @ transform(np.diag([1.0, -1.0, -1.0]), (0.0, 0.0, height))
+    v, u = np.mgrid[0:480, 0:640]
+    x, y = (u - 319.5) / 615.0 * height, -(v - 239.5) / 615.0 * height  # the floor point, bin frame
+    return View.of(T, K, depth_of(x, y, height).astype(np.float32), 2)
+
+
+@pytest.mark.parametrize("hidden_grasps", ["defer", "refuse", "ignore"])
+def test_grasps_whose_fingers_go_behind_what_the_view_saw_are_deferred_or_refused_as_the_recipe_says(hidden_grasps):
+    """Two upright parts, the higher one ranked first; the view saw, over the bin's half that holds it, a surface 1 cm
+    above its top (what hides what lies under it), and the floor over the other half. Deferring or refusing hidden
+    grasps, the other part is planned, and once voxels block it the hidden one (tried last), or none; ignoring them,
+    the higher one wins."""
+    from planning_cell import LENGTH
+
+    cell, poses, pts = two_parts({"top_fraction": 1.0, "hidden_grasps": hidden_grasps, "unseen_last": False})
+    view = looking_down(cell, lambda x, y, h: np.where(x < 0.0, h - (LENGTH + 0.04), h))
+    scene = make_scene(poses, static=cell.static)
+    scene.view = view
+    plan, stats = cell.planner.plan(scene, cell.home)
+    assert plan is not None and plan.target == (0 if hidden_grasps == "ignore" else 1)
+    assert (stats.deferred > 0) == (hidden_grasps == "defer")
+    blocked = make_scene(poses, static=cell.static, voxel_points=pts, voxel_size=0.004)
+    blocked.view = view
+    plan, stats = cell.planner.plan(blocked, cell.home)
+    if hidden_grasps == "refuse":
+        assert plan is None and stats.failures["stage1: the fingers' way hidden from the view"] > 0
+    else:
+        assert plan is not None and plan.target == 0, stats.failures
+
+
+def test_what_a_target_hides_of_the_fingers_way_is_no_reason_to_defer_its_grasp():
+    """A view straight down on the bin, an upright part 10 cm off its centre: it saw the part's top and the floor, and
+    once instead a flat surface 2 cm over the part's top around it. The far finger of a grasp from the top, under the
+    part's rim, lies behind the part's own surface at the first (the planner's part mesh tells: not hidden; counted, it
+    would be), behind the surface at the second (hidden)."""
+    from planning_cell import LENGTH, RADIUS
+
+    cell = make_cell(OmegaConf.merge(recipes()[0], {"ranking": {"hidden_max": 0.0}}))
+    P = cell.planner
+    pose = cell.T_world_bin @ transform(t=(0.1, 0.0, LENGTH / 2))
+    s = lambda h: (h - LENGTH) / h  # a ray's (x, y) at the part's top height, of its floor point's
+    inner = RADIUS * np.cos(np.pi / 24)  # the 24-gon's inscribed circle (planning_cell.part_mesh)
+    seen = looking_down(cell, lambda x, y, h: np.where(np.hypot(x * s(h) - 0.1, y * s(h)) < inner, h - LENGTH, h))
+    t = Targets.of(make_scene(pose[None]))
+    top = [m for m in range(len(P.candidates)) if P.candidates.T_obj_tcp[m, 2, 2] < -0.99]  # from the top, straight down
+    behind = [np.count_nonzero(seen.behind(t.poses[0] @ P.candidates.T_obj_tcp[m], P.sweep[P.opening(m)])[0] > P.hidden_margin)
+              for m in top]
+    m = top[int(np.argmax(behind))]
+    T = t.poses[0] @ P.candidates.T_obj_tcp[m]
+    assert max(behind) > 0  # behind the part's top, from the camera
+    assert not P.hidden(seen, t, 0, m, T)
+    P.raycaster, mesh = None, P.raycaster
+    assert P.hidden(seen, t, 0, m, T)
+    P.raycaster = mesh
+    sheet = looking_down(cell, lambda x, y, h: np.where(np.hypot(x - 0.1, y) < 0.06, h - LENGTH - 0.02, h))
+    assert P.hidden(sheet, t, 0, m, T)
+
+
+def test_hidden_grasps_and_its_numbers_are_checked():
+    from pickalo.runtime.errors import ConfigError
+
+    planning, _, _ = recipes()
+    for key, bad in (("hidden_grasps", "last"), ("hidden_margin", -0.01), ("hidden_max", 1.0), ("hidden_step", 0.0)):
+        with pytest.raises(ConfigError, match=key):
+            make_cell(OmegaConf.merge(planning, {"ranking": {key: bad}}))
+
+
+def test_the_unseen_grasps_are_those_whose_pads_leave_the_image():
+    """A pile under a camera whose image edge cuts through it: a grasp is unseen exactly where one of its pads' centres
+    (in the object frame, at its opening), or the margin ball around it, projects out of the image; some targets have
+    such grasps, some none, some only such."""
     from planning_cell import pile
 
     from pickalo.runtime.scene import View
 
-    planning, _, _ = recipes()
-    planning = OmegaConf.merge(planning, {"ranking": {"shallow_last": False, "doubtful_below": 0.0}})
-    cell = make_cell(planning)
+    cell = make_cell()
     P = cell.planner
     poses = pile(30, cell.T_world_bin, seed=2)
     eye = (cell.T_world_bin @ transform(t=(0.1, 0.0, 0.45)))[:3, 3]
     view = View(transform(np.diag([1.0, -1.0, -1.0]), eye), np.array([[615.0, 0.0, 319.5], [0.0, 615.0, 239.5], [0.0, 0.0, 1.0]]),
                 640, 480)
-    t = Targets.of(make_scene(poses))
-    late = P.fallbacks(t, view)
     g = P.gripper
-    want = np.zeros_like(late)
+    got, want = np.zeros((len(poses), len(P.candidates)), bool), np.zeros((len(poses), len(P.candidates)), bool)
     for m in range(len(P.candidates)):
         pads = np.array([b.T[:3, 3] for b in g.finger_boxes(P.opening(m)) if b.name.startswith("pad")])
         pads = pads @ P.candidates.T_obj_tcp[m, :3, :3].T + P.candidates.T_obj_tcp[m, :3, 3]
-        want[:, m] = ~view.sees(t.poses, pads, P.seen_margin).all(axis=1)
-    assert np.array_equal(late, want)
+        want[:, m] = ~view.sees(poses, pads, P.seen_margin).all(axis=1)
+        got[:, m] = [P.unseen(view, m, T @ P.candidates.T_obj_tcp[m]) for T in poses]
+    assert np.array_equal(got, want)
     per_target = want.mean(axis=1)
     assert (per_target == 0).any() and ((per_target > 0) & (per_target < 1)).any() and (per_target == 1).any()
-    assert P.fallbacks(t, None) is None
 
 
 def test_unseen_last_and_seen_margin_are_checked():

@@ -340,7 +340,7 @@ def test_a_plan_made_again_in_a_scene_with_more_obstacles_resumes_after_the_refu
     again, s_again = P.plan(later, cell.home, after=first.candidate)
     assert full is not None and again is not None
     t = Targets.of(later)
-    order = np.concatenate(list(P.order(P.rank(t), P.fallbacks(t, later.view)))).tolist()
+    order = np.concatenate(list(P.order(P.rank(t), P.fallbacks(t)))).tolist()
     assert order.index(again.candidate) > order.index(first.candidate) == s_again.skipped - 1
     assert again.candidate == full.candidate and s_again.tried < s_full.tried
     with pytest.raises(InputError, match="no such candidate"):
