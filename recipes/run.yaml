@@ -47,10 +47,10 @@ disturb_radius: ${perception.buffer.disturbed_radius}  # m (one number with the 
 start_tolerance: 0.01    # rad: a plan must start this close to the robot's joints
 window_minutes: 5        # metrics window (paper: 5 minutes)
 save_scenes: none        # none | early_exits: each frame that gave no pick leaves its scene (targets, voxels, the start
-                         #   joints, the camera pose) in DIR/scenes/job_N.npz (Scene.load reads it), named by the
+                         #   joints, the camera pose and its depth) in DIR/scenes/job_N.npz (Scene.load reads it), named by the
                          #   record's `scene`: to plan it again offline (in simulation with the frame's truth: every
-                         #   part's id and pose, truth_ids / truth_poses; ~75 kB a scene in a full bin) | all: every scene
-                         #   planned (each pick's too, ~35 MB in 30 minutes): `make bench ONLY=replan RUN=DIR` times the
+                         #   part's id and pose, truth_ids / truth_poses; ~125 kB a scene in a full bin) | all: every scene
+                         #   planned (each pick's too, ~55 MB in 30 minutes): `make bench ONLY=replan RUN=DIR` times the
                          #   run's own planning again. Its writing (~10 ms) counts in the job's compute
 
 verify:                  # gripper checks from its encoders (paper: epsilon = 0.1 mm)
