@@ -30,6 +30,7 @@ or too long a search ends the plan (the pick loop then re-acquires).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import Counter
@@ -136,6 +137,8 @@ class PickPlan:
     #   lift blended into the transport, MotionPlanner.joined: what the robot plays when the grasp holds), else to_place.
     #   The lift alone is the way out of the bin after an empty grasp
     candidate: int  # its flat index (target x grasp) in the ranking of its scene: where plan(after=) resumes
+    resumable: bool = True  # plan(after=candidate) may resume after it: no candidate ranked before it was set aside
+    #   (deferred: a resumed search would pass over them untried)
 
     @property
     def duration(self) -> float:
@@ -164,7 +167,7 @@ class PlanStats:
 
     candidates: int = 0  # ranked
     cut: int = 0  # in the top fraction
-    tried: int = 0  # taken through stage 1
+    tried: int = 0  # accounted for: blocked by the gripper screen, refused (hidden), or taken through stage 1
     skipped: int = 0  # of the cut, passed over up to plan(after=)'s candidate
     stage1_passed: int = 0
     deferred: int = 0  # the gripper screen let through but set aside, tried (if the search gets there) after every other
@@ -364,8 +367,9 @@ class GraspPlanner:
 
     def plan(self, scene: Scene, q_start: F64, after: int | None = None) -> tuple[PickPlan | None, PlanStats]:
         """The first candidate of the top fraction that passes both stages, from q_start; with `after` (a
-        PickPlan.candidate of the same targets), the first one ranked after it: in a scene that holds all of that plan's
-        obstacles and more (a recheck's), the candidates ranked before it fail again."""
+        PickPlan.candidate of the same targets, of a plan that is `resumable`), the first one ranked after it: in a
+        scene that holds all of that plan's obstacles and more (a recheck's), the candidates ranked before it fail
+        again."""
         stats = PlanStats()
         targets, stats.t_scene = self.load(scene)
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -440,7 +444,7 @@ class GraspPlanner:
                         stats.failures[HIDDEN] += 1
                         continue
                     if isinstance(got := attempt(p, m, int(chunk[j])), PickPlan):
-                        return got, stats
+                        return (dataclasses.replace(got, resumable=False) if deferred else got), stats
                     stats.failures[got] += 1
             for p, m, k in deferred:
                 if spent():
@@ -448,7 +452,7 @@ class GraspPlanner:
                 stats.tried += 1
                 if isinstance(got := attempt(p, m, k), PickPlan):
                     stats.from_deferred = True
-                    return got, stats
+                    return dataclasses.replace(got, resumable=False), stats
                 stats.failures[got] += 1
         finally:
             stats.cpu_planning = time.thread_time() - c0
@@ -509,9 +513,9 @@ class GraspPlanner:
         hides is no surprise: counted, it flagged twice as many grasps, and no more of those that failed."""
         gap, uv = view.behind(T_world_tcp, self.sweep[float(self.openings[m])])
         hid = gap > self.hidden_margin
-        limit = self.hidden_max * len(gap)
-        if np.count_nonzero(hid) <= limit or self.raycaster is None:
-            return bool(np.count_nonzero(hid) > limit)
+        limit, n = self.hidden_max * len(gap), np.count_nonzero(hid)
+        if n <= limit or self.raycaster is None:
+            return bool(n > limit)
         at = uv[hid]
         own = self.raycaster.depths(inverse(view.T_world_cam) @ targets.poses[p], view.K, at)[0]
         by_target = (own > 0) & (np.abs(own - view.depth_at(at)) <= self.hidden_margin)

@@ -85,9 +85,9 @@ class View:
         z = P[:, 2]
         front = np.flatnonzero(z > 1e-6)
         px = P[front, :2] / z[front, None] @ self.K[:2, :2].T + self.K[:2, 2]
-        cell = np.rint(px / self.stride).astype(np.int64)  # (column, row) of the kept pixels
         h, w = self.depth.shape
-        inside = ((px > -0.5) & (px < (self.width - 0.5, self.height - 0.5))).all(axis=1) & (cell < (w, h)).all(axis=1)
+        cell = np.minimum(np.rint(px / self.stride).astype(np.int64), (w - 1, h - 1))  # (column, row) of the kept pixels
+        inside = ((px > -0.5) & (px < (self.width - 0.5, self.height - 0.5))).all(axis=1)
         front, cell = front[inside], cell[inside]
         d = self.depth[cell[:, 1], cell[:, 0]]
         uv[front] = cell * self.stride
@@ -157,7 +157,8 @@ class Scene:
         if self.view is not None:
             v = self.view
             extra = {**extra, "T_world_cam": v.T_world_cam, "K": v.K, "image_size": np.array([v.width, v.height])}
-            if v.depth is not None:  # half floats: 0.25 mm steps at 0.25-0.5 m, the depth's own noise
+            if v.depth is not None:  # half floats: 0.25-0.5 mm steps at 0.25-1 m, under the depth's own noise (a plan
+                #   made again may still decide a grasp right at planning.ranking.hidden_margin the other way)
                 extra = {**extra, "view_depth": v.depth.astype(np.float16), "view_stride": np.array(v.stride)}
         with open(tmp, "wb") as f:
             np.savez_compressed(f, target_ids=np.array([t.id for t in self.targets], dtype=np.int64),

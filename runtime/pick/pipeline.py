@@ -303,8 +303,10 @@ class PickPipeline:
         why = "free space where the target should be" if scene is None else self.planner.recheck(pick.plan, scene)
         info: dict[str, Any] = {"voxels": None if scene is None else len(scene.voxels),
                                 "heap_z": None if scene is None else self.heap_top(scene)}
-        # The same targets, this view's voxels added to the plan's: the candidates ranked before the plan's fail again.
-        again = self.plan(scene, job, info, after=pick.plan.candidate) if why is not None and scene is not None else None
+        # The same targets, this view's voxels added to the plan's: the candidates ranked before the plan's fail again
+        # (unless some were set aside untried: then from the top).
+        after = pick.plan.candidate if pick.plan.resumable else None
+        again = self.plan(scene, job, info, after=after) if why is not None and scene is not None else None
         info["recheck_ms"] = (time.perf_counter() - t) * 1e3
         return StepResult(again, None, info, stale=why)
 

@@ -251,6 +251,10 @@ def test_a_view_tells_how_far_behind_what_it_saw_a_point_lies():
     frame = transform(t=(0.0, 0.0, 0.5))  # points given in a frame 0.5 m out: 0.5 m deeper too
     assert np.allclose(view.behind(frame, pts[:2])[0], [0.0, 1.0])
     assert np.isnan(View(np.eye(4), K, 100, 80).behind(np.eye(4), pts)[0]).all()  # no depth kept: nothing known
+    odd = View.of(np.eye(4), K, depth[:79, :99], 2)  # 99 x 79 px kept every 2nd: the last row and column are pixels 98, 78
+    corner = np.array([[(98.4 - 49.5) / 100, (78.4 - 39.5) / 100, 1.0]])  # pixel (98.4, 78.4): kept pixel (98, 78)
+    gap, uv = odd.behind(np.eye(4), corner)
+    assert np.allclose(gap, [-1.0]) and uv.tolist() == [[98, 78]]
 
 
 def test_unique_cells_equals_numpys_row_unique():

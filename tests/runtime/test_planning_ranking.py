@@ -296,12 +296,13 @@ def test_grasps_the_view_did_not_see_are_a_fallback_when_the_recipe_says_so(unse
     plan, _ = cell.planner.plan(scene, cell.home)
     assert plan is not None and plan.target == 0
     scene.view = view
-    plan, _ = cell.planner.plan(scene, cell.home)
-    assert plan is not None and plan.target == (1 if unseen_last else 0)
+    plan, stats = cell.planner.plan(scene, cell.home)
+    assert plan is not None and plan.target == (1 if unseen_last else 0) and (stats.deferred > 0) == unseen_last
     blocked = make_scene(poses, static=cell.static, voxel_points=pts, voxel_size=0.004)
     blocked.view = view
     plan, stats = cell.planner.plan(blocked, cell.home)
     assert plan is not None and plan.target == 0, stats.failures
+    assert stats.from_deferred == unseen_last  # the unseen one, set aside, tried last
 
 
 def looking_down(cell, depth_of) -> object:
@@ -328,12 +329,13 @@ def test_grasps_whose_fingers_go_behind_what_the_view_saw_are_deferred_or_refuse
     from planning_cell import LENGTH
 
     cell, poses, pts = two_parts({"top_fraction": 1.0, "hidden_grasps": hidden_grasps, "unseen_last": False})
-    view = looking_down(cell, lambda x, y, h: np.where(x < 0.0, h - (LENGTH + 0.04), h))
+    view = looking_down(cell, lambda x, y, h: np.where(x < 0.0, h - (LENGTH + 0.05), h))  # 2 cm over the part's top
     scene = make_scene(poses, static=cell.static)
     scene.view = view
     plan, stats = cell.planner.plan(scene, cell.home)
     assert plan is not None and plan.target == (0 if hidden_grasps == "ignore" else 1)
-    assert (stats.deferred > 0) == (hidden_grasps == "defer")
+    assert (stats.deferred > 0) == (hidden_grasps == "defer") and not stats.from_deferred
+    assert plan.resumable == (hidden_grasps != "defer")  # grasps set aside ahead of it: a recheck plans from the top
     blocked = make_scene(poses, static=cell.static, voxel_points=pts, voxel_size=0.004)
     blocked.view = view
     plan, stats = cell.planner.plan(blocked, cell.home)
@@ -341,6 +343,7 @@ def test_grasps_whose_fingers_go_behind_what_the_view_saw_are_deferred_or_refuse
         assert plan is None and stats.failures["stage1: the fingers' way hidden from the view"] > 0
     else:
         assert plan is not None and plan.target == 0, stats.failures
+        assert stats.from_deferred == (hidden_grasps == "defer") and plan.resumable == (hidden_grasps == "ignore")
 
 
 def test_what_a_target_hides_of_the_fingers_way_is_no_reason_to_defer_its_grasp():
