@@ -382,7 +382,8 @@ class GraspPlanner:
         M = len(self.candidates)
         q_start = np.asarray(q_start, dtype=np.float64)
         view = scene.view
-        depth = view is not None and view.depth is not None and self.hidden_grasps != "ignore"
+        depth = view is not None and view.depth is not None and self.hidden_grasps != "ignore"  # hidden() can tell
+        edge = view is not None and self.unseen_last  # unseen() is asked
         deferred: list[tuple[int, int, int]] = []  # (p, m, flat index): tried after every other one
 
         def attempt(p: int, m: int, candidate: int) -> PickPlan | str:
@@ -434,15 +435,15 @@ class GraspPlanner:
                         return None, stats
                     p, m = int(P_[j]), int(M_[j])
                     hidden = depth and self.hidden(view, targets, p, m, T[j])
-                    if (hidden and self.hidden_grasps == "defer") or (
-                            not hidden and self.unseen_last and view is not None and self.unseen(view, m, T[j])):
+                    if hidden and self.hidden_grasps == "refuse":
+                        stats.tried += 1
+                        stats.failures[HIDDEN] += 1
+                        continue
+                    if hidden or (edge and self.unseen(view, m, T[j])):
                         deferred.append((p, m, int(chunk[j])))
                         stats.deferred += 1
                         continue
                     stats.tried += 1
-                    if hidden:  # and refused
-                        stats.failures[HIDDEN] += 1
-                        continue
                     if isinstance(got := attempt(p, m, int(chunk[j])), PickPlan):
                         return (dataclasses.replace(got, resumable=False) if deferred else got), stats
                     stats.failures[got] += 1
