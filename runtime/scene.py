@@ -17,7 +17,7 @@ A GLB snapshot shows the three layers in one file.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -205,6 +205,28 @@ def unique_cells(cells: NDArray[np.int64]) -> NDArray[np.int64]:
     return np.stack(np.unravel_index(np.unique(keys), span), axis=1) + lo
 
 
+def fill_holes(depth: NDArray[np.float32], keep: NDArray[np.bool_], radius: int, quantile: float) -> NDArray[np.float32]:
+    """`depth` with each hole at least 2 `radius` + 1 px across (what an opening of its no-depth pixels outside `keep`
+    leaves) at the `quantile` of the depth on the ring `radius` px around it. A metal part face-on to the emitter returns
+    no depth on most of its face, and where the segmenter misses it too, nothing says it is there: fingers were planned
+    into it (s33_rep30's one stop). A view that sees a surface there keeps fingers from behind it (the hidden check)."""
+    hole = (~(depth > 0) & ~keep).astype(np.uint8)
+    if radius <= 0 or not hole.any():
+        return depth
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    n, label, stats, _ = cv2.connectedComponentsWithStats(cv2.morphologyEx(hole, cv2.MORPH_OPEN, disk))
+    out, h, w = depth.copy(), *depth.shape
+    for c in range(1, n):
+        x, y, bw, bh = stats[c, :4]
+        x0, y0, x1, y1 = max(x - radius, 0), max(y - radius, 0), min(x + bw + radius, w), min(y + bh + radius, h)
+        comp = label[y0:y1, x0:x1] == c
+        near = depth[y0:y1, x0:x1]
+        ring = near[(cv2.dilate(comp.astype(np.uint8), disk) > 0) & (near > 0)]
+        if len(ring):
+            out[y0:y1, x0:x1][comp] = np.quantile(ring, quantile)
+    return out
+
+
 def fill_within(depth: NDArray[np.float32], region: NDArray[np.bool_], radius: int) -> NDArray[np.float32]:
     """`depth` with its holes (0) inside `region` filled from the region's nearest-to-camera depth within `radius`
     px (a min filter). A shiny part the segmenter sees may return depth on a tenth of its pixels; without the
@@ -238,6 +260,10 @@ class SceneBuilder:
             raise ConfigError(f"perception recipe scene.cube is a side (m) in (0, scene.voxel = {cfg.voxel}], got {cfg.cube}")
         if int(cfg.fill_radius) < 0:
             raise ConfigError(f"perception recipe scene.fill_radius is pixels >= 0, got {cfg.fill_radius}")
+        if int(cfg.hole_radius) < 0:
+            raise ConfigError(f"perception recipe scene.hole_radius is kept pixels >= 0, got {cfg.hole_radius}")
+        if not 0 <= float(cfg.hole_quantile) <= 1:
+            raise ConfigError(f"perception recipe scene.hole_quantile is a fraction in [0, 1], got {cfg.hole_quantile}")
         if not isinstance(cfg.carry, bool):
             raise ConfigError(f"perception recipe scene.carry must be true or false, got {cfg.carry!r}")
         if not float(cfg.carry_free_space) > 0:
@@ -334,12 +360,21 @@ class SceneBuilder:
 
     def build(
         self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target], static: Sequence[StaticBox],
-        fill: NDArray[np.bool_] | None = None, occupied: F64 | None = None,
+        fill: NDArray[np.bool_] | None = None, occupied: F64 | None = None, own: NDArray[np.bool_] | None = None,
     ) -> Scene:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
-        `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers)."""
-        view = View.of(T_world_cam, K, depth, int(self.cfg.stride))
-        return self.assemble(self.measure(depth, K, T_world_cam, targets, static, fill), view, targets, static, occupied)
+        `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers);
+        `own`: the targets' own pixels (no voxels there, and no hole there is filled in the view)."""
+        measured = self.measure(depth if own is None else np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam,
+                                targets, static, fill)
+        return self.assemble(measured, self.view(T_world_cam, K, depth, own), targets, static, occupied)
+
+    def view(self, T_world_cam: F64, K: F64, depth: NDArray[np.float32], own: NDArray[np.bool_] | None = None) -> View:
+        """The frame's View, its large holes that no target's own pixels (`own`) hold filled (fill_holes)."""
+        s = int(self.cfg.stride)
+        v = View.of(T_world_cam, K, depth, s)
+        keep = np.zeros(v.depth.shape, bool) if own is None else np.asarray(own, bool)[::s, ::s]
+        return replace(v, depth=fill_holes(v.depth, keep, int(self.cfg.hole_radius), float(self.cfg.hole_quantile)))
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
                 static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:

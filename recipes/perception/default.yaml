@@ -141,6 +141,13 @@ scene:
                          #   (the nearest to the camera: 0 turns it off). Shiny metal gave depth on 10-30 % of some parts' pixels
   fill_below: 0.5        # ... if its mask has depth on fewer than this fraction of its pixels (every mask: +45 % voxels in a
                          #   full bin, and early exits from minute 5 instead of 12)
+  hole_radius: 2         # kept px (every stride-th): a hole in the depth this wide (2 r + 1, ~11 mm at 0.45 m) on no target's
+                         #   own pixels is filled in the scene's view (what the hidden check sees; not voxels) at its ring's
+                         #   hole_quantile depth (0: off). A shiny part face-on to the emitter returns depth on ~20 % of its face
+                         #   and the segmenter missed it: the view saw nothing there, and s33_rep30's one stop drove the fingers
+                         #   into it. Its 536 scenes and s33_hid30's 533 planned again (work/holefill.py): that stop's plan
+                         #   changed to one clear of every true part, and the same number of scenes kept a pick (527, 522 vs 521)
+  hole_quantile: 0.25    # of the ring's depths: a surface as near as the nearer quarter of the hole's surroundings
   behind: 0.0            # m: each occupied voxel also fills this much behind it along the camera ray (0: surfaces only).
                          #   0.01 with planning.grasp.part_clearance 0.002: 2.5x the voxels, and in a thin bin's first
                          #   2 minutes 17 picks and 5 early exits against 23 and 1 (part B, oracle)

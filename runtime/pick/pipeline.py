@@ -199,8 +199,7 @@ class Perception:
             shows = self.builder.model.raycaster.depths(T_cam_obj, K, uv)[0] > 0  # the part's silhouette
             uv = uv[shows]
             own[uv[:, 1], uv[:, 0]] |= self.builder.explains(uv, depth[uv[:, 1], uv[:, 0]], K, T_world_cam, t.T_world_obj)
-        return self.builder.build(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static,
-                                  occupied=voxels)
+        return self.builder.build(depth, K, T_world_cam, targets, self.static, occupied=voxels, own=own)
 
     def perceive(self, frame: Frame, T_world_cam: F64, busy: F64 | None = None,
                  outcomes: list[tuple[int, str]] = ()) -> tuple[Scene, dict[str, Any]]:
@@ -259,8 +258,7 @@ class Perception:
         known = [p for p, _ in self.stopped] + [carried]
         occupied = np.concatenate(known)
         measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
-        scene = self.builder.assemble(measured, View.of(T_world_cam, K, depth, int(self.builder.cfg.stride)), targets,
-                                      self.static, occupied)
+        scene = self.builder.assemble(measured, self.builder.view(T_world_cam, K, depth, own), targets, self.static, occupied)
         self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
                     from_prior=sum(bool(e.info.get("prior")) for e in est),

@@ -197,7 +197,8 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
 
 
 @pytest.mark.parametrize("key, value", [("behind", -0.01), ("carry", "nope"), ("carry_free_space", 0.0), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
-                                        ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01)])
+                                        ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01),
+                                        ("hole_radius", -1), ("hole_quantile", 1.5)])
 def test_an_out_of_range_scene_setting_is_refused(world, key, value):
     from omegaconf import OmegaConf
 
@@ -255,6 +256,39 @@ def test_a_view_tells_how_far_behind_what_it_saw_a_point_lies():
     corner = np.array([[(98.4 - 49.5) / 100, (78.4 - 39.5) / 100, 1.0]])  # pixel (98.4, 78.4): kept pixel (98, 78)
     gap, uv = odd.behind(np.eye(4), corner)
     assert np.allclose(gap, [-1.0]) and uv.tolist() == [[98, 78]]
+
+
+def test_a_wide_hole_on_no_target_is_filled_in_the_view_at_its_rings_near_depth(world):
+    """A 120 x 90 px floor at 0.5 m with a block (0.45 m) on it whose face returned no depth but a rim (a shiny part
+    face-on to the emitter that no mask holds): the view gets the hole at the ring's quantile depth, and a point 2 cm
+    under the block's face lies behind it. A 1 px seam stays a hole; so do holes on a target's own pixels, and every
+    hole with hole_radius 0."""
+    from omegaconf import OmegaConf
+
+    from pickalo.runtime.scene import fill_holes
+
+    depth = np.full((90, 120), 0.5, np.float32)
+    depth[30:60, 40:80] = 0.45
+    depth[33:57, 43:77] = 0.0  # the face: 24 x 34 px without depth, its 3 px rim kept
+    depth[:, 100] = 0.0  # a seam
+    keep = np.zeros(depth.shape, bool)
+    out = fill_holes(depth, keep, 2, 0.25)
+    ring = depth[31:59, 41:79]
+    assert np.allclose(out[34:56, 44:76], np.quantile(ring[ring > 0], 0.25))  # its corners aside (what the disk leaves)
+    assert np.isclose(out[45, 60], 0.45) and (out[33:57, 43:77] == 0).sum() <= 4 * 3  # the ring is mostly the rim
+    assert (out[:, 100] == 0).all() and np.array_equal(out[depth > 0], depth[depth > 0])
+    assert np.array_equal(fill_holes(depth, keep, 0, 0.25), depth)
+    keep[33:57, 43:77] = True  # a target's own pixels: its surface explains them
+    assert np.array_equal(fill_holes(depth, keep, 2, 0.25), depth)
+    K = np.array([[100.0, 0.0, 59.5], [0.0, 100.0, 44.5], [0.0, 0.0, 1.0]])
+    cfg = OmegaConf.merge(sb.perception_cfg().scene, {"stride": 1})
+    builder = SceneBuilder(world[0], cfg)
+    under = np.array([[0.0, 0.0, 0.47]])  # 2 cm under the face, pixel (59.5, 44.5)
+    assert np.isnan(View.of(np.eye(4), K, depth, 1).behind(np.eye(4), under)[0]).all()  # unfilled: not known
+    assert np.isclose(builder.view(np.eye(4), K, depth).behind(np.eye(4), under)[0][0], 0.02, atol=1e-3)
+    assert np.isnan(builder.view(np.eye(4), K, depth, keep).behind(np.eye(4), under)[0]).all()
+    off = SceneBuilder(world[0], OmegaConf.merge(cfg, {"hole_radius": 0})).view(np.eye(4), K, depth)
+    assert np.isnan(off.behind(np.eye(4), under)[0]).all()
 
 
 def test_unique_cells_equals_numpys_row_unique():
