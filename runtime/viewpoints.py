@@ -130,11 +130,18 @@ class Viewpoints:
     def __len__(self) -> int:
         return len(self.all)
 
-    def next(self) -> Viewpoint:
+    def aim(self, view: Viewpoint) -> int:
+        """The index of the aim whose cap `view` is on."""
+        return view.index // len(self._dirs)
+
+    def next(self, aim: int | None = None) -> Viewpoint:
         """The next aim's unused viewpoint farthest from all it used (the topmost first); a new round of an aim when
-        all of its are used. An aim without a reachable viewpoint at this level is passed over."""
+        all of its are used. An aim without a reachable viewpoint at this level is passed over. `aim`: that aim's
+        instead, the turn left where it was (a second look at the parts a view of it estimated)."""
         n = len(self._dirs)
-        for _ in range(len(self._aims)):
+        mine = [] if aim is None else [v for v in self.all if v.index // n == aim]
+        a = aim
+        for _ in range(0 if mine else len(self._aims)):
             a, self._turn = self._turn, (self._turn + 1) % len(self._aims)
             if mine := [v for v in self.all if v.index // n == a]:
                 break

@@ -507,9 +507,14 @@ class PickLoop:
         }
         self.iteration += 1
         self.early_in_row += 1
-        if self.here is not None and job.view.index == self.here.index and res.result.move is not None:
-            self.move(res.result.move, rec)  # the robot still stands where this frame was taken: look from elsewhere
-            self.here = job.next_view
+        if self.here is not None and job.view.index == self.here.index:  # the robot still stands where this frame was taken
+            if not info.get("targets") and info.get("poses") and self.early_in_row == 1:  # parts estimated, none validated
+                # yet (a run's first view: a part is a target once two views estimated it): another look at them, from
+                # this view's aim (once: the next aim's after)
+                self.goto(self.views.next(self.views.aim(job.view)))
+            elif res.result.move is not None:  # look from elsewhere
+                self.move(res.result.move, rec)
+                self.here = job.next_view
         self.write(rec)
         if info.get("planning_timeout"):
             self.fault("planning_timeout", f"planning gave up after {info['planning_ms']:.0f} ms")

@@ -197,8 +197,13 @@ class Views:
     def follow(self, height: float | None) -> None:
         self.heights.append(height)
 
-    def next(self) -> Viewpoint:
+    def aim(self, view: Viewpoint) -> int:
+        return view.index % 2  # two aims: even and odd views
+
+    def next(self, aim: int | None = None) -> Viewpoint:
         self.k += 1
+        while aim is not None and self.aim(VIEWS[self.k % len(VIEWS)]) != aim:
+            self.k += 1
         return VIEWS[self.k % len(VIEWS)]
 
 
@@ -210,6 +215,7 @@ class Step:
     cost: float
     fail_on: int | None = None  # job seq that raises
     early: set[int] = field(default_factory=set)  # frame jobs (1-based count) with nothing feasible
+    unvalidated: set[int] = field(default_factory=set)  # frame jobs (1-based) whose poses none validated yet: no target
     unreachable: set[int] = field(default_factory=set)  # viewpoint indices no motion of a frameless job reaches
     stale: set[int] = field(default_factory=set)  # rechecks (1-based count) that refute their pick, nothing feasible ...
     again: set[int] = field(default_factory=set)  # ... or planned again in the recheck's frame
@@ -235,7 +241,9 @@ class Step:
         if job.seq == self.fail_on:
             raise ValueError("pose estimator: singular matrix")
         info = {"planning_ms": 4.0, "targets": 3, "tried": 2}
-        if self.frames in self.early:
+        if self.frames in self.unvalidated:
+            info.update(targets=0, poses=4)
+        if self.frames in self.early | self.unvalidated:
             return StepResult(None, motion("to_view", job.q_start, job.next_view.q), info)
         return StepResult(self.pick(job), None, info)
 

@@ -23,10 +23,10 @@ import scripted_cell as sc  # noqa: E402
 
 
 def run(tmp_path, masked, cost, script=(), minutes=1.0, fail_on=None, early=(), robot_kw=None, camera_fail=(),
-        unreachable=(), stale=(), again=(), recheck_cost=0.0, carry=False, **cfg):
+        unreachable=(), stale=(), again=(), recheck_cost=0.0, carry=False, unvalidated=(), **cfg):
     clock, timer = sc.Clock(), sc.FakeTimer()
     robot, gripper, camera = sc.Robot(clock, **(robot_kw or {})), sc.Gripper(clock, list(script)), sc.Camera(set(camera_fail))
-    step = sc.Step(timer, cost, fail_on, set(early), set(unreachable), set(stale), set(again), recheck_cost, carry)
+    step = sc.Step(timer, cost, fail_on, set(early), set(unvalidated), set(unreachable), set(stale), set(again), recheck_cost, carry)
     log = RunLog(tmp_path / "run")
     loop = PickLoop(camera, robot, gripper, sc.Views(), Worker(step, timer), log, sc.config(masked, minutes, **cfg))
     summary = loop.run()
@@ -140,6 +140,19 @@ def test_early_exit_moves_on_and_counts(tmp_path, masked):
     ee = [r for r in rec if r["kind"] == "early_exit"]
     assert len(ee) == 2 and ee[0]["viewpoint"] != ee[1]["viewpoint"]
     assert s["early_exits"] == 2 and s["eer"] == pytest.approx(2 / (2 + s["attempts"]))
+
+
+def test_a_view_whose_parts_none_validated_is_followed_by_a_second_look_from_its_aim(tmp_path):
+    """The first frame's poses are new (a part is a target once two views estimated it): the robot looks again from the
+    same aim, not the next aim's view the job planned its move to. Twice in a row: the next aim's, as after any."""
+    _, rec, _, step = run(tmp_path / "once", False, 0.5, unvalidated={1})
+    ee, frames = [r for r in rec if r["kind"] == "early_exit"], [j for j in step.jobs if j.frame is not None]
+    assert len(ee) == 1 and ee[0]["reason"] == "no validated pose"
+    assert frames[1].view.index != frames[0].view.index and frames[1].view.index % 2 == frames[0].view.index % 2
+    assert frames[0].next_view.index % 2 != frames[0].view.index % 2  # where it would have gone
+    _, rec, _, step = run(tmp_path / "twice", False, 0.5, unvalidated={1, 2})
+    frames = [j for j in step.jobs if j.frame is not None]
+    assert frames[1].view.index % 2 == frames[0].view.index % 2 and frames[2].view.index == frames[1].next_view.index
 
 
 def test_worker_failure_stops_the_robot_at_rest_and_is_logged(tmp_path):

@@ -125,5 +125,8 @@ def test_several_aims_give_a_cap_over_each_handed_out_in_turn(cell):
     single = Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"aims": [aims[0]]}), cell.home)
     single.follow(0.06)
     assert [v.index for v in order[::2]] == [single.next().index for _ in range(4)]  # aim 0's own farthest-first
+    look = vps.next(vps.aim(order[-1]))  # a second look at aim 1's parts: its next viewpoint, and the turn stays
+    assert vps.aim(look) == 1 and look.index not in {v.index for v in order}
+    assert vps.aim(vps.next()) == 0 and vps.aim(vps.next()) == 1
     with pytest.raises(ConfigError, match="aims"):
         Viewpoints(cell.kin, cell.world, cell.T_world_bin, OmegaConf.merge(cfg, {"aims": [0.1, 0.0]}), cell.home)
