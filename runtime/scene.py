@@ -11,6 +11,8 @@
   beside a part seen only from above meets its sides), plus what the cell found occupied (the
   fingers' way on from a stopped approach), as a coal octree (the one collision library of the
   planner).
+The scene keeps its view (`View`): the camera and the depth it saw, holes wider than `hole_radius`
+filled at their ring's depth, for the planner's hidden-grasp check.
 A GLB snapshot shows the three layers in one file.
 """
 
@@ -260,8 +262,6 @@ class SceneBuilder:
             raise ConfigError(f"perception recipe scene.cube is a side (m) in (0, scene.voxel = {cfg.voxel}], got {cfg.cube}")
         if int(cfg.fill_radius) < 0:
             raise ConfigError(f"perception recipe scene.fill_radius is pixels >= 0, got {cfg.fill_radius}")
-        if int(cfg.gap_fill) < 0:
-            raise ConfigError(f"perception recipe scene.gap_fill is pixels >= 0, got {cfg.gap_fill}")
         if int(cfg.hole_radius) < 0:
             raise ConfigError(f"perception recipe scene.hole_radius is kept pixels >= 0, got {cfg.hole_radius}")
         if not 0 <= float(cfg.hole_quantile) <= 1:
@@ -367,7 +367,8 @@ class SceneBuilder:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers);
         `own`: the targets' own pixels (no voxels there, and no hole there is filled in the view)."""
-        measured = self.measure(depth, K, T_world_cam, targets, static, fill, own)
+        measured = self.measure(depth if own is None else np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam,
+                                targets, static, fill)
         return self.assemble(measured, self.view(T_world_cam, K, depth, own), targets, static, occupied)
 
     def view(self, T_world_cam: F64, K: F64, depth: NDArray[np.float32], own: NDArray[np.bool_] | None = None) -> View:
@@ -378,18 +379,11 @@ class SceneBuilder:
         return replace(v, depth=fill_holes(v.depth, keep, int(self.cfg.hole_radius), float(self.cfg.hole_quantile)))
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
-                static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None, own: NDArray[np.bool_] | None = None
-                ) -> F64:
-        """The centres of the occupied cubes this view's depth shows (what neither a target nor the static cell explains),
-        the targets' own pixels (`own`) left out, the holes in `fill` filled from within `fill_radius`, and every other
-        hole off `own` from within `gap_fill` px: metal parts the segmenter saw came back with depth on 60-70 % of their
-        pixels, and fingers planned through the holes (s33_fin30's and s34_hole30's stops, 0.4 and 4.4 mm deep)."""
+                static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:
+        """The centres of the occupied cubes this view's depth shows (what neither a target nor the static cell explains)."""
         res, cube = float(self.cfg.voxel), float(self.cfg.cube)
-        if own is not None:
-            depth = np.where(own, 0.0, depth).astype(depth.dtype)
         if fill is not None:
             depth = fill_within(depth, fill, int(self.cfg.fill_radius))
-        depth = fill_within(depth, np.ones(depth.shape, bool) if own is None else ~np.asarray(own, bool), int(self.cfg.gap_fill))
         P = self.world_points(depth, K, T_world_cam)
         rest = P[~self.explained(P, targets, static)]
         cells = np.floor(rest / res).astype(np.int64)

@@ -140,13 +140,9 @@ scene:
   fill_radius: 10         # px: a segmented part that is no target has its depth holes filled from its own depth this near
                          #   (the nearest to the camera: 0 turns it off). Shiny metal gave depth on 10-30 % of some parts' pixels
   fill_below: 0.5        # ... if its mask has depth on fewer than this fraction of its pixels (every mask: +45 % voxels in a
-                         #   full bin, and early exits from minute 5 instead of 12)
-  gap_fill: 3            # px: every other hole in the depth (off the targets' own pixels) is filled from the nearest depth this
-                         #   near, for the voxels (0: off). Metal parts the segmenter saw, no targets, came back with depth on
-                         #   60-70 % of their pixels, and the fingers went through the holes: s33_fin30's and s34_hole30's stops.
-                         #   Their scenes planned again with it (work/holefill.py, 1 kept px): both stops' plans changed to grasps
-                         #   clear of every true part, plans meeting one on the approach 145 -> 73 (s34_hole30) and 145 -> 95
-                         #   (s33_rep30) of ~527; 5 and 2 scenes lost their pick; +15 % voxels
+                         #   full bin, and early exits from minute 5 instead of 12). Every hole off the targets filled from
+                         #   3 px around (session 34, s34_gap30: two stops' plans made clear of the true parts they met) cost
+                         #   +39 % voxels and 6 early exits in minutes 4-10 (3.4 %); stopped there
   hole_radius: 2         # kept px (every stride-th): a hole in the depth this wide (2 r + 1, ~11 mm at 0.45 m) on no target's
                          #   own pixels is filled in the scene's view (what the hidden check sees; not voxels) at its ring's
                          #   hole_quantile depth (0: off). A shiny part face-on to the emitter returns depth on ~20 % of its face

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import coal
-import cv2
 import numpy as np
 import pytest
 import synthetic_bin as sb
@@ -144,7 +143,7 @@ def test_a_seen_part_without_depth_is_filled_from_its_own_few_depth_pixels(world
     from pickalo.runtime.scene import fill_within
 
     model, scene, v = world
-    cfg = OmegaConf.merge(sb.perception_cfg().scene, {"gap_fill": 0})  # the mask's fill alone
+    cfg = sb.perception_cfg().scene
     assert int(cfg.fill_radius) > 0
     part = int(np.argmax(v.visib))
     targets = [Target(i, T) for i, T in enumerate(scene.poses) if i != part]
@@ -166,40 +165,6 @@ def test_a_seen_part_without_depth_is_filled_from_its_own_few_depth_pixels(world
     assert (out[seen] > 0).mean() > 0.99
     lo, hi = v.depth[seen & (v.depth > 0)].min(), v.depth[seen].max()
     assert lo - 1e-6 <= out[seen].min() and out[seen].max() <= hi + 1e-6  # filled from the part's own depths
-
-
-def test_holes_off_the_targets_are_filled_from_depth_a_few_pixels_away(world):
-    """The view's part with most depth, no target, no mask: its depth blotted out in blobs (metal: ~35 % of its pixels
-    gone). gap_fill gives it back most of the voxels the whole depth gave; a target's own pixels and their holes give
-    none; a gap between two surfaces wider than twice gap_fill stays open."""
-    from omegaconf import OmegaConf
-
-    from pickalo.runtime.scene import fill_within
-
-    model, scene, v = world
-    cfg = sb.perception_cfg().scene
-    assert int(cfg.gap_fill) > 0
-    part = int(np.argmax(v.visib))
-    targets = [Target(i, T) for i, T in enumerate(scene.poses) if i != part]
-    seen = v.index == part
-    blobs = cv2.GaussianBlur(np.random.default_rng(4).standard_normal(seen.shape).astype(np.float32), (0, 0), 1.5)
-    holed = v.depth.copy()
-    holed[seen & (blobs > np.quantile(blobs[seen], 0.65))] = 0.0
-    c = scene.poses[part][:3, 3] + scene.poses[part][:3, :3] @ model.centroid
-
-    def near(depth, c_=cfg, own=None):
-        s = SceneBuilder(model, c_).build(depth, v.K, v.T_world_cam, targets, sb.static_boxes(), own=own)
-        return int((np.linalg.norm(s.voxels - c, axis=1) < model.diameter / 2 + cfg.voxel).sum())
-
-    off = OmegaConf.merge(cfg, {"gap_fill": 0})
-    whole, bare, filled = near(v.depth, off), near(holed, off), near(holed)
-    assert bare < 0.8 * whole and filled > 0.9 * whole, (whole, bare, filled)
-    assert near(holed, own=seen) == 0  # its pixels a target's own: nothing of it, holes or not
-    gap = np.full((40, 60), 0.5, np.float32)
-    gap[:, 25:35] = 0.0  # 10 px without depth between two surfaces
-    gap[18:22, 10:15] = 0.0  # a 4 px hole in one of them
-    out = fill_within(gap, np.ones(gap.shape, bool), int(cfg.gap_fill))
-    assert (out[:, 28:32] == 0).all() and (out[18:22, 10:15] == 0.5).all()
 
 
 def test_a_mask_over_two_parts_counts_as_the_target_only_where_its_pose_explains_it(world):
@@ -233,7 +198,7 @@ def test_glb_snapshot_holds_the_three_layers(world, tmp_path):
 
 @pytest.mark.parametrize("key, value", [("behind", -0.01), ("carry", "nope"), ("carry_free_space", 0.0), ("fill_radius", -1), ("own_tolerance", 0.001), ("stop_memory_s", -1.0),
                                         ("fill_below", 1.5), ("cube", 0.0), ("cube", 0.01),
-                                        ("hole_radius", -1), ("hole_quantile", 1.5), ("gap_fill", -1)])
+                                        ("hole_radius", -1), ("hole_quantile", 1.5)])
 def test_an_out_of_range_scene_setting_is_refused(world, key, value):
     from omegaconf import OmegaConf
 

@@ -281,7 +281,6 @@ def test_a_part_the_sensor_gave_little_depth_keeps_its_silhouette_in_the_scene(b
     assert (depth[masks[0]] > 0).mean() < p.scene.fill_below <= (depth[masks[1]] > 0).mean()
     perception.builder.cfg.stride, perception.builder.cfg.min_points_per_voxel = 1, 1  # this camera's pixels are 9 mm
     perception.builder.cfg.carry = False  # the same frame twice: the second scene must not keep the first's voxels
-    perception.builder.cfg.gap_fill = 0  # the mask's fill alone (gap_fill would close a tenth's holes too)
     frame = Frame(np.zeros((h, w, 3), np.uint8), depth, np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8), 0.0)
     scene, _ = perception.perceive(frame, T_world_cam)
     left = scene.voxels[:, 0] < 0  # the camera looks down from x = 0: image column 40 is world x = 0
