@@ -367,8 +367,7 @@ class SceneBuilder:
         """`fill`: pixels of parts seen in the image, whose holes in `depth` are filled (fill_within, `fill_radius`);
         `occupied`: (N, 3) world points known occupied whatever the view shows (where the cell stopped the fingers);
         `own`: the targets' own pixels (no voxels there, and no hole there is filled in the view)."""
-        measured = self.measure(depth if own is None else np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam,
-                                targets, static, fill)
+        measured = self.measure(depth, K, T_world_cam, targets, static, fill, own)
         return self.assemble(measured, self.view(T_world_cam, K, depth, own), targets, static, occupied)
 
     def view(self, T_world_cam: F64, K: F64, depth: NDArray[np.float32], own: NDArray[np.bool_] | None = None) -> View:
@@ -379,9 +378,13 @@ class SceneBuilder:
         return replace(v, depth=fill_holes(v.depth, keep, int(self.cfg.hole_radius), float(self.cfg.hole_quantile)))
 
     def measure(self, depth: NDArray[np.float32], K: F64, T_world_cam: F64, targets: Sequence[Target],
-                static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None) -> F64:
-        """The centres of the occupied cubes this view's depth shows (what neither a target nor the static cell explains)."""
+                static: Sequence[StaticBox], fill: NDArray[np.bool_] | None = None, own: NDArray[np.bool_] | None = None
+                ) -> F64:
+        """The centres of the occupied cubes this view's depth shows (what neither a target nor the static cell explains),
+        the targets' own pixels (`own`) left out."""
         res, cube = float(self.cfg.voxel), float(self.cfg.cube)
+        if own is not None:
+            depth = np.where(own, 0.0, depth).astype(depth.dtype)
         if fill is not None:
             depth = fill_within(depth, fill, int(self.cfg.fill_radius))
         P = self.world_points(depth, K, T_world_cam)

@@ -139,12 +139,13 @@ class Viewpoints:
         all of its are used. An aim without a reachable viewpoint at this level is passed over. `aim`: that aim's
         instead, the turn left where it was (a second look at the parts a view of it estimated)."""
         n = len(self._dirs)
-        mine = [] if aim is None else [v for v in self.all if v.index // n == aim]
-        a = aim
-        for _ in range(0 if mine else len(self._aims)):
-            a, self._turn = self._turn, (self._turn + 1) % len(self._aims)
-            if mine := [v for v in self.all if v.index // n == a]:
-                break
+        if aim is not None and (mine := [v for v in self.all if self.aim(v) == aim]):
+            a = aim
+        else:
+            for _ in range(len(self._aims)):
+                a, self._turn = self._turn, (self._turn + 1) % len(self._aims)
+                if mine := [v for v in self.all if self.aim(v) == a]:
+                    break
         used = self.used[a]
         fresh = [v for v in mine if v.index % n not in used]
         if not fresh:  # a new round, away from the last one

@@ -257,7 +257,7 @@ class Perception:
                                            float(self.buffer.cfg.disturbed_radius))
         known = [p for p, _ in self.stopped] + [carried]
         occupied = np.concatenate(known)
-        measured = self.builder.measure(np.where(own, 0.0, depth).astype(depth.dtype), K, T_world_cam, targets, self.static, seen)
+        measured = self.builder.measure(depth, K, T_world_cam, targets, self.static, seen, own)
         scene = self.builder.assemble(measured, self.builder.view(T_world_cam, K, depth, own), targets, self.static, occupied)
         self.seen = measured
         info.update(buffer_scene_s=tick() - t, instances=len(inst), estimated=len(masks), poses=len(est),
